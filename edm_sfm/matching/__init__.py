@@ -1,0 +1,21 @@
+"""Matchers behind one protocol: ``load_matcher(name, **options).match(rgb_a, rgb_b) -> Matches``."""
+
+from __future__ import annotations
+
+from ..errors import InputError
+from .base import Matcher, Matches
+from .pairs import exhaustive_pairs, select_pairs, sequential_pairs
+
+MATCHERS = ("sift",)
+
+
+def load_matcher(name: str, **options) -> Matcher:
+    """A matcher by name: ``sift`` (baseline)."""
+    if name == "sift":
+        from .sift import SiftMatcher
+
+        return SiftMatcher(**options)
+    raise InputError(f"unknown matcher {name!r} (choose from: {', '.join(MATCHERS)})")
+
+
+__all__ = ["MATCHERS", "Matcher", "Matches", "exhaustive_pairs", "load_matcher", "select_pairs", "sequential_pairs"]

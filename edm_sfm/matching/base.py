@@ -1,0 +1,66 @@
+"""The matcher protocol: two RGB panoramas in, spherical correspondences out."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from ..sphere import pixel_to_bearing
+
+
+@dataclass
+class Matches:
+    """Correspondences between panoramas A and B.
+
+    ``points_*`` are ERP pixel coordinates (N,2) in DESIGN.md §2's convention (pixel centres at +0.5),
+    ``bearings_*`` the unit vectors (N,3) of those pixels, ``scores`` (N,) in [0, 1] (higher = surer).
+    """
+
+    points_a: np.ndarray
+    points_b: np.ndarray
+    bearings_a: np.ndarray
+    bearings_b: np.ndarray
+    scores: np.ndarray
+
+    @classmethod
+    def from_points(
+        cls,
+        points_a: np.ndarray,
+        points_b: np.ndarray,
+        size_a: tuple[int, int],
+        size_b: tuple[int, int],
+        scores: np.ndarray | None = None,
+    ) -> "Matches":
+        """Build from pixel coordinates; ``size_*`` is (width, height) of each image."""
+        points_a = np.asarray(points_a, dtype=np.float64).reshape(-1, 2)
+        points_b = np.asarray(points_b, dtype=np.float64).reshape(-1, 2)
+        scores = np.ones(len(points_a)) if scores is None else np.asarray(scores, dtype=np.float64)
+        return cls(
+            points_a,
+            points_b,
+            pixel_to_bearing(points_a, *size_a),
+            pixel_to_bearing(points_b, *size_b),
+            scores,
+        )
+
+    def __len__(self) -> int:
+        return len(self.points_a)
+
+    def select(self, keep: np.ndarray) -> "Matches":
+        """The subset given by a boolean mask or index array."""
+        return Matches(self.points_a[keep], self.points_b[keep], self.bearings_a[keep], self.bearings_b[keep], self.scores[keep])
+
+    def rescaled(self, scale_a: float, scale_b: float) -> "Matches":
+        """Pixel coordinates multiplied by per-image factors (bearings are unchanged by a resize)."""
+        return Matches(self.points_a * scale_a, self.points_b * scale_b, self.bearings_a, self.bearings_b, self.scores)
+
+
+@runtime_checkable
+class Matcher(Protocol):
+    """Anything with a ``name`` and ``match(rgb_a, rgb_b) -> Matches`` (HxWx3 uint8 RGB ERP images)."""
+
+    name: str
+
+    def match(self, rgb_a: np.ndarray, rgb_b: np.ndarray) -> Matches: ...
