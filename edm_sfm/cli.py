@@ -1,0 +1,171 @@
+"""The ``edm-sfm`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from . import __version__
+from .errors import InputError
+
+EPILOG = """examples:
+  edm-sfm demo                                  reconstruct the bundled synthetic sample, print accuracy
+  edm-sfm reconstruct scans/flat out/flat       panoramas -> out/flat/{database.db,sparse/0,points.ply,report.json}
+  edm-sfm reconstruct video_frames out --pairs sequential --window 8 --max-size 2048
+  edm-sfm match a.jpg b.jpg --out viz.png       draw the matches of one pair
+
+Images are equirectangular panoramas (width = 2 x height). Poses follow COLMAP: cam_from_world,
+camera x right, y down, z forward; the model opens in COLMAP's GUI (File > Import model)."""
+
+
+def _add_reconstruct(sub: argparse._SubParsersAction) -> None:
+    from .matching import MATCHERS
+    from .sfm.pipeline import MAPPERS, ReconstructOptions
+
+    defaults = ReconstructOptions()
+    p = sub.add_parser(
+        "reconstruct", parents=[_common()],
+        help="panoramas -> COLMAP database, model, PLY and report",
+        description="Match every selected pair of panoramas, verify it on the sphere, write a COLMAP database "
+        "(EQUIRECTANGULAR cameras) and run a mapper. Re-running on the same OUT resumes: pairs already in "
+        "OUT/database.db are not matched again.",
+    )
+    p.add_argument("images", type=Path, help="folder of equirectangular panoramas (2:1)")
+    p.add_argument("out", type=Path, help="output folder")
+    p.add_argument("--matcher", choices=MATCHERS, default=defaults.matcher, help="feature matcher (default %(default)s)")
+    p.add_argument("--mapper", choices=MAPPERS, default=defaults.mapper, help="pose solver (default %(default)s)")
+    p.add_argument("--max-size", type=int, default=None, metavar="PX",
+                   help="match at most this width in pixels (default: full resolution); outputs stay full size")
+    p.add_argument("--mask-nadir", type=float, default=None, metavar="DEG",
+                   help="ignore the bottom DEG degrees around the nadir (tripod, photographer)")
+    p.add_argument("--masks", type=Path, default=None, metavar="DIR",
+                   help="folder of masks <image name>.png (non-zero = use), as COLMAP expects")
+    p.add_argument("--pairs", choices=("exhaustive", "sequential"), default=defaults.pairs,
+                   help="which pairs to match (default %(default)s)")
+    p.add_argument("--window", type=int, default=defaults.window,
+                   help="with --pairs sequential: match frames at most this far apart (default %(default)s)")
+    p.add_argument("--cell-size", type=float, default=defaults.cell_size, metavar="PX",
+                   help="merge match locations within cells of this size into one keypoint (default %(default)s)")
+    p.add_argument("--max-error", type=float, default=defaults.max_error_px, metavar="PX",
+                   help="two-view inlier threshold in pixels at matching resolution (default %(default)s)")
+    p.set_defaults(func=_cmd_reconstruct)
+
+
+def _cmd_reconstruct(args: argparse.Namespace) -> int:
+    from .sfm.pipeline import ReconstructOptions, reconstruct
+
+    options = ReconstructOptions(
+        matcher=args.matcher, mapper=args.mapper, max_size=args.max_size, mask_dir=args.masks,
+        mask_nadir=args.mask_nadir, pairs=args.pairs, window=args.window, cell_size=args.cell_size,
+        max_error_px=args.max_error,
+    )
+    report = reconstruct(args.images, args.out, options, progress=not args.quiet)
+    if not args.quiet:
+        print(f"registered {report['registered']}/{report['images']} panoramas, {report['points3D']} points "
+              f"-> {args.out}/sparse/0, {args.out}/points.ply, {args.out}/report.json")
+    return 0 if report["registered"] else 1
+
+
+def _add_match(sub: argparse._SubParsersAction) -> None:
+    from .matching import MATCHERS
+
+    p = sub.add_parser("match", parents=[_common()], help="match two panoramas and draw the matches",
+                       description="Match panoramas A and B, verify the pair on the sphere and draw the matches "
+                       "(green: inliers of the relative pose, red: outliers).")
+    p.add_argument("a", type=Path, help="first panorama")
+    p.add_argument("b", type=Path, help="second panorama")
+    p.add_argument("--out", type=Path, required=True, help="picture to write (PNG or JPEG)")
+    p.add_argument("--matcher", choices=MATCHERS, default="sift")
+    p.add_argument("--max-size", type=int, default=None, metavar="PX", help="match at most this width")
+    p.set_defaults(func=_cmd_match)
+
+
+def _cmd_match(args: argparse.Namespace) -> int:
+    from .geometry import relative_pose
+    from .images import read_rgb
+    from .matching import load_matcher
+    from .viz import draw_matches, write_rgb
+
+    rgb_a, rgb_b = read_rgb(args.a, args.max_size), read_rgb(args.b, args.max_size)
+    matches = load_matcher(args.matcher).match(rgb_a, rgb_b)
+    pose = relative_pose(matches.bearings_a, matches.bearings_b, max_error_deg=2.0 * 360.0 / rgb_a.shape[1])
+    write_rgb(args.out, draw_matches(rgb_a, rgb_b, matches, pose.inliers))
+    if not args.quiet:
+        print(f"{len(matches)} matches, {pose.num_inliers} inliers, pose: {pose.status} -> {args.out}")
+    return 0
+
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", parents=[_common()], help="reconstruct the bundled synthetic sample and print its accuracy",
+                       description="Render the bundled synthetic indoor sample (deterministic, cached), reconstruct "
+                       "it and compare the poses with the ground truth after a similarity alignment.")
+    p.add_argument("--out", type=Path, default=Path("edm-sfm-demo"), help="output folder (default %(default)s)")
+    p.add_argument("--matcher", default="sift", help="matcher (default %(default)s)")
+    p.add_argument("--mapper", default="colmap-incremental", help="mapper (default %(default)s)")
+    p.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
+    p.set_defaults(func=_cmd_demo)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import format_table, run_demo
+
+    summary = run_demo(args.out, matcher=args.matcher, mapper=args.mapper, progress=not args.quiet)
+    if not args.quiet:
+        print(format_table(summary))
+    if args.json:
+        print(json.dumps({k: v for k, v in summary.items() if k != "per_image"}))
+    return 0 if summary["registered"] == summary["images"] else 1
+
+
+def _common() -> argparse.ArgumentParser:
+    """Flags every command takes."""
+    common = argparse.ArgumentParser(add_help=False)
+    verbosity = common.add_mutually_exclusive_group()
+    verbosity.add_argument("-v", "--verbose", action="store_true", help="log every step")
+    verbosity.add_argument("-q", "--quiet", action="store_true", help="no progress bars, only errors")
+    return common
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="edm-sfm", description="Structure-from-Motion for 360° equirectangular panoramas.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"edm-sfm {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for add in (_add_reconstruct, _add_match, _add_demo):
+        add(sub)
+    return parser
+
+
+def _quiet_colmap(verbose: bool) -> None:
+    """COLMAP logs every mapper step to stderr; show only its warnings and errors unless -v."""
+    import pycolmap
+
+    pycolmap.logging.minloglevel = 0 if verbose else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    level = logging.DEBUG if args.verbose else logging.ERROR if args.quiet else logging.INFO
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    _quiet_colmap(verbose=args.verbose)
+    try:
+        return args.func(args)
+    except InputError as error:
+        print(f"edm-sfm: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("edm-sfm: interrupted (re-run the same command to resume)", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,185 @@
+"""``edm-sfm reconstruct``: a folder of panoramas -> COLMAP database -> mapper -> model, PLY and report.
+
+Stages: validate images; match the selected pairs (skipping pairs already in the database, so a
+re-run resumes); verify each pair with the spherical two-view solver; quantise the inlier matches
+into per-image keypoints (tracks across pairs); run a mapper; write the model, a coloured PLY and
+``report.json``.
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+import time
+from collections import OrderedDict
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..colmap import ErpDatabase, KeypointQuantizer, TwoViewGeometryRecord, run_mapper, write_model, write_points_ply
+from ..errors import InputError
+from ..fileio import write_json
+from ..geometry import relative_pose
+from ..images import ImageInfo, load_mask, mask_lookup, nadir_mask, read_rgb, scan_folder
+from ..matching import load_matcher, select_pairs
+from ..matching.base import Matcher, Matches
+
+log = logging.getLogger(__name__)
+
+MAPPERS = ("colmap-incremental", "colmap-global")
+
+
+@dataclass
+class ReconstructOptions:
+    """Everything ``reconstruct`` can be told; the CLI flags map one to one."""
+
+    matcher: str = "sift"
+    mapper: str = "colmap-incremental"
+    max_size: int | None = None  # matching width in pixels; None = full resolution
+    mask_dir: Path | None = None
+    mask_nadir: float | None = None  # degrees of the bottom cap to ignore
+    pairs: str = "exhaustive"
+    window: int = 5
+    cell_size: float = 1.0  # keypoint quantisation cell, pixels of the original image
+    max_error_px: float = 2.0  # two-view inlier threshold, pixels at the matching resolution
+    min_inliers: int = 15
+    matcher_options: dict = field(default_factory=dict)
+
+
+class _ImageCache:
+    """Recently used panoramas at matching resolution (pairs revisit the same images)."""
+
+    def __init__(self, max_width: int | None, capacity: int = 32):
+        self.max_width, self.capacity = max_width, capacity
+        self._items: OrderedDict[str, np.ndarray] = OrderedDict()
+
+    def get(self, info: ImageInfo) -> np.ndarray:
+        if info.name not in self._items:
+            self._items[info.name] = read_rgb(info.path, self.max_width)
+            if len(self._items) > self.capacity:
+                self._items.popitem(last=False)
+        self._items.move_to_end(info.name)
+        return self._items[info.name]
+
+
+def _masks(infos: list[ImageInfo], options: ReconstructOptions) -> dict[str, np.ndarray]:
+    """Per-image bool masks (True = use) at full resolution, from a mask folder and/or the nadir cap."""
+    masks = {}
+    for info in infos:
+        mask = load_mask(options.mask_dir, info) if options.mask_dir else None
+        if options.mask_nadir:
+            nadir = nadir_mask(info.width, info.height, options.mask_nadir)
+            mask = nadir if mask is None else mask & nadir
+        if mask is not None:
+            masks[info.name] = mask
+    return masks
+
+
+def match_pair(
+    matcher: Matcher, rgb_a: np.ndarray, rgb_b: np.ndarray, info_a: ImageInfo, info_b: ImageInfo,
+    masks: dict[str, np.ndarray],
+) -> Matches:
+    """Match two panoramas and return the matches in full-resolution pixels, masked."""
+    matches = matcher.match(rgb_a, rgb_b)
+    matches = matches.rescaled(info_a.width / rgb_a.shape[1], info_b.width / rgb_b.shape[1])
+    keep = np.ones(len(matches), bool)
+    for name, points in ((info_a.name, matches.points_a), (info_b.name, matches.points_b)):
+        if name in masks:
+            keep &= mask_lookup(masks[name], points)
+    return matches.select(keep)
+
+
+def _verify_and_store(
+    db: ErpDatabase, quantizer: KeypointQuantizer, ids: tuple[int, int], matches: Matches,
+    options: ReconstructOptions, matching_width: int,
+) -> str:
+    """Two-view verification, quantisation of the inliers, and the database write of one pair."""
+    id_a, id_b = ids
+    max_error_deg = options.max_error_px * 360.0 / matching_width
+    pose = relative_pose(matches.bearings_a, matches.bearings_b, max_error_deg=max_error_deg, min_inliers=options.min_inliers)
+    status = pose.status if pose.num_inliers >= options.min_inliers else "failed"
+    if status == "failed":
+        index_matches = np.zeros((0, 2), np.uint32)
+    else:
+        inliers = matches.select(pose.inliers)
+        index_matches = quantizer.add_pair(id_a, id_b, inliers.points_a, inliers.points_b, inliers.scores)
+        db.set_keypoints(id_a, quantizer.keypoints(id_a))
+        db.set_keypoints(id_b, quantizer.keypoints(id_b))
+    geometry = TwoViewGeometryRecord.from_pose(status, pose.rotation, pose.translation, index_matches)
+    db.write_pair(id_a, id_b, index_matches, geometry)
+    return status
+
+
+def match_into_database(
+    infos: list[ImageInfo], database_path: Path, options: ReconstructOptions, progress: bool = True
+) -> dict:
+    """Fill the database with verified matches for the selected pairs; returns counts for the report."""
+    pairs = select_pairs(len(infos), options.pairs, options.window)
+    matcher = load_matcher(options.matcher, **options.matcher_options)
+    masks = _masks(infos, options)
+    cache = _ImageCache(options.max_size)
+    counts = {"pairs": len(pairs), "skipped_existing": 0, "ok": 0, "pure_rotation": 0, "failed": 0}
+    with ErpDatabase(database_path) as db:
+        ids = [db.add_image(info.name, info.width, info.height) for info in infos]
+        quantizer = KeypointQuantizer.from_database(db, options.cell_size)
+        done = {tuple(sorted(p)) for p in db.pairs()}
+        todo = [(i, j) for i, j in pairs if tuple(sorted((ids[i], ids[j]))) not in done]
+        counts["skipped_existing"] = len(pairs) - len(todo)
+        for i, j in tqdm(todo, desc=f"matching ({options.matcher})", unit="pair", disable=not progress):
+            rgb_a, rgb_b = cache.get(infos[i]), cache.get(infos[j])
+            matches = match_pair(matcher, rgb_a, rgb_b, infos[i], infos[j], masks)
+            status = _verify_and_store(db, quantizer, (ids[i], ids[j]), matches, options, rgb_a.shape[1])
+            counts[status] += 1
+    return counts
+
+
+def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions | None = None, progress: bool = True) -> dict:
+    """Reconstruct a folder of ERP panoramas into ``out``; returns (and writes) the report."""
+    options = options or ReconstructOptions()
+    if options.mapper not in MAPPERS:
+        raise InputError(f"unknown mapper {options.mapper!r} (choose from: {', '.join(MAPPERS)})")
+    if options.max_size is not None and options.max_size < 64:
+        raise InputError(f"--max-size {options.max_size}: must be at least 64 pixels")
+    images, out = Path(images), Path(out)
+    timings: dict[str, float] = {}
+
+    start = time.perf_counter()
+    infos = scan_folder(images)
+    timings["load_images"] = time.perf_counter() - start
+    out.mkdir(parents=True, exist_ok=True)
+
+    start = time.perf_counter()
+    pair_counts = match_into_database(infos, out / "database.db", options, progress)
+    timings["matching"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix=".mapper-", dir=out) as scratch:  # COLMAP's numbered models
+        reconstruction = run_mapper(out / "database.db", images, scratch, mapper=options.mapper.removeprefix("colmap-"))
+    timings["mapping"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    registered: list[str] = []
+    points = 0
+    if reconstruction is not None:
+        write_model(reconstruction, out)
+        write_points_ply(reconstruction, out / "points.ply")
+        registered = sorted(image.name for image in reconstruction.images.values() if image.has_pose)
+        points = reconstruction.num_points3D()
+    timings["writing"] = time.perf_counter() - start
+
+    report = {
+        "images": len(infos),
+        "registered": len(registered),
+        "registered_images": registered,
+        "points3D": points,
+        "pairs": pair_counts,
+        "timings_s": {k: round(v, 3) for k, v in timings.items()},
+        "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
+    }
+    write_json(out / "report.json", report)
+    if reconstruction is None:
+        log.warning("the mapper built no model: see %s for the verified pairs", out / "database.db")
+    return report
+

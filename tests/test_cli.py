@@ -1,0 +1,103 @@
+"""The edm-sfm command end to end: reconstruct the sample, resume, draw matches, reject bad input."""
+
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import open3d as o3d
+import pycolmap
+import pytest
+
+from edm_sfm.demo import estimated_poses
+from edm_sfm.evaluation import evaluate_poses
+
+
+def edm_sfm(*args, check_rc=None):
+    result = subprocess.run([sys.executable, "-m", "edm_sfm.cli", *map(str, args)], capture_output=True, text=True)
+    if check_rc is not None:
+        assert result.returncode == check_rc, result.stderr[-2000:]
+    return result
+
+
+@pytest.fixture(scope="module")
+def reconstruction(sample, tmp_path_factory):
+    out = tmp_path_factory.mktemp("rec")
+    edm_sfm("reconstruct", sample["out_dir"] / "images", out, "-q", check_rc=0)
+    return out
+
+
+def test_reconstruct_registers_every_panorama_accurately(sample, reconstruction):
+    report = json.loads((reconstruction / "report.json").read_text())
+    assert report["images"] == report["registered"] == len(sample["names"])
+    assert set(report["timings_s"]) >= {"load_images", "matching", "mapping"}
+    metrics = evaluate_poses(estimated_poses(reconstruction / "sparse" / "0"), sample["poses"])
+    assert metrics["median_position_error"] < 0.02 * sample["scene_extent"]
+    assert metrics["median_rotation_error_deg"] < 1.0
+
+
+def test_outputs_open_in_colmap_and_open3d(reconstruction):
+    model = pycolmap.Reconstruction(str(reconstruction / "sparse" / "0"))
+    camera = next(iter(model.cameras.values()))
+    assert camera.model == pycolmap.CameraModelId.EQUIRECTANGULAR and list(camera.params) == [1024, 512]
+    assert model.num_points3D() > 500 and (reconstruction / "sparse" / "0_text" / "images.txt").exists()
+    cloud = o3d.io.read_point_cloud(str(reconstruction / "points.ply"))
+    assert len(cloud.points) == model.num_points3D() and cloud.has_colors()
+    assert np.asarray(cloud.colors).std() > 0.05  # real colours, not all black
+    with pycolmap.Database.open(str(reconstruction / "database.db")) as db:
+        assert db.num_images() == model.num_reg_images() and db.num_verified_image_pairs() > 0
+
+
+def test_rerun_resumes_without_matching_again(sample, reconstruction):
+    edm_sfm("reconstruct", sample["out_dir"] / "images", reconstruction, "-q", check_rc=0)
+    report = json.loads((reconstruction / "report.json").read_text())
+    assert report["pairs"]["skipped_existing"] == report["pairs"]["pairs"] == 45
+    assert report["registered"] == 10
+
+
+def test_global_mapper_on_the_same_database(sample, reconstruction, tmp_path):
+    out = tmp_path / "global"
+    out.mkdir()
+    (out / "database.db").write_bytes((reconstruction / "database.db").read_bytes())
+    edm_sfm("reconstruct", sample["out_dir"] / "images", out, "--mapper", "colmap-global", "-q", check_rc=0)
+    metrics = evaluate_poses(estimated_poses(out / "sparse" / "0"), sample["poses"])
+    assert all(v is not None for v in metrics["per_image"].values())
+    assert metrics["median_position_error"] < 0.02 * sample["scene_extent"]
+
+
+def test_match_draws_the_pair(sample, tmp_path):
+    a, b = sample["images"][0], sample["images"][1]
+    result = edm_sfm("match", a, b, "--out", tmp_path / "viz.png", "--max-size", "512", check_rc=0)
+    assert "inliers" in result.stdout
+    viz = cv2.imread(str(tmp_path / "viz.png"))
+    assert viz.shape == (512, 512, 3)
+
+
+def test_help_teaches():
+    for command in ("reconstruct", "match", "demo"):
+        assert "usage: edm-sfm " + command in edm_sfm(command, "--help", check_rc=0).stdout
+    assert "examples:" in edm_sfm("--help", check_rc=0).stdout
+
+
+@pytest.mark.parametrize("bad", ["empty", "not_2_to_1", "corrupt_jpeg", "not_an_image", "missing"])
+def test_bad_input_exits_2_with_one_line(tmp_path, bad):
+    folder = tmp_path / "images"
+    folder.mkdir()
+    good = np.random.default_rng(0).integers(0, 255, (64, 128, 3), dtype=np.uint8)
+    if bad != "empty":
+        cv2.imwrite(str(folder / "good.jpg"), good)
+    if bad == "not_2_to_1":
+        cv2.imwrite(str(folder / "square.png"), good[:, :64])
+    elif bad == "corrupt_jpeg":
+        data = (folder / "good.jpg").read_bytes()
+        (folder / "cut.jpg").write_bytes(data[: len(data) // 2])
+    elif bad == "not_an_image":
+        (folder / "notes.txt").write_text("not a panorama")
+    elif bad == "missing":
+        folder = tmp_path / "nowhere"
+    result = edm_sfm("reconstruct", folder, tmp_path / "out", check_rc=2)
+    assert "Traceback" not in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("edm-sfm: error: ")
+    assert not (tmp_path / "out" / "database.db").exists()
