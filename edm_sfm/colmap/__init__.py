@@ -1,6 +1,6 @@
 """COLMAP side of edm-sfm: ERP databases, dense-match quantisation into keypoints, mapper runs, model output."""
 
-from edm_sfm.colmap.database import Config, ErpDatabase, PairGeometry, TwoViewGeometryRecord
+from edm_sfm.colmap.database import Config, ErpDatabase, PairGeometry
 from edm_sfm.colmap.mapping import (
     camera_centers,
     global_options,
@@ -19,7 +19,6 @@ __all__ = [
     "ErpDatabase",
     "KeypointQuantizer",
     "PairGeometry",
-    "TwoViewGeometryRecord",
     "camera_centers",
     "global_options",
     "incremental_options",

@@ -19,15 +19,11 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
+from ..geometry.two_view import essential_from_pose
+
 Config = pycolmap.TwoViewGeometryConfiguration
 
 _NO_POSE = {int(Config.UNDEFINED), int(Config.DEGENERATE), int(Config.WATERMARK), int(Config.MULTIPLE)}
-
-
-def skew(t: np.ndarray) -> np.ndarray:
-    """The cross-product matrix ``[t]x``."""
-    x, y, z = np.asarray(t, dtype=np.float64).reshape(3)
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def _as_matches(matches: np.ndarray | None) -> np.ndarray:
@@ -76,7 +72,7 @@ class PairGeometry:
             )
             geometry.cam2_from_cam1 = pycolmap.Rigid3d(pycolmap.Rotation3d(rotation), translation)
             if int(self.config) == int(Config.CALIBRATED):
-                geometry.E = skew(translation) @ rotation
+                geometry.E = essential_from_pose(rotation, translation)
         return geometry
 
     @classmethod
@@ -113,9 +109,6 @@ class PairGeometry:
             translation = -rotation @ t
         inliers = None if self.inlier_matches is None else _as_matches(self.inlier_matches)[:, ::-1].copy()
         return PairGeometry(self.config, rotation, translation, inliers)
-
-
-TwoViewGeometryRecord = PairGeometry  # the name sfm/pipeline.py uses
 
 
 class ErpDatabase:
