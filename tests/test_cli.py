@@ -52,7 +52,8 @@ def test_outputs_open_in_colmap_and_open3d(reconstruction):
 def test_rerun_resumes_without_matching_again(sample, reconstruction):
     edm_sfm("reconstruct", sample["out_dir"] / "images", reconstruction, "-q", check_rc=0)
     report = json.loads((reconstruction / "report.json").read_text())
-    assert report["pairs"]["skipped_existing"] == report["pairs"]["pairs"] == 45
+    assert report["pairs"]["matched"] == 0 and report["pairs"]["selected"] == 45
+    assert report["pairs"]["ok"] == 45 and report["pairs"]["median_inliers"] > 100
     assert report["registered"] == 10
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ..colmap import ErpDatabase, KeypointQuantizer, TwoViewGeometryRecord, run_mapper, write_model, write_points_ply
+from ..colmap import Config, ErpDatabase, KeypointQuantizer, PairGeometry, run_mapper, write_model, write_points_ply
 from ..errors import InputError
 from ..fileio import write_json
 from ..geometry import relative_pose
@@ -94,7 +94,7 @@ def match_pair(
 def _verify_and_store(
     db: ErpDatabase, quantizer: KeypointQuantizer, ids: tuple[int, int], matches: Matches,
     options: ReconstructOptions, matching_width: int,
-) -> str:
+) -> None:
     """Two-view verification, quantisation of the inliers, and the database write of one pair."""
     id_a, id_b = ids
     max_error_deg = options.max_error_px * 360.0 / matching_width
@@ -107,32 +107,44 @@ def _verify_and_store(
         index_matches = quantizer.add_pair(id_a, id_b, inliers.points_a, inliers.points_b, inliers.scores)
         db.set_keypoints(id_a, quantizer.keypoints(id_a))
         db.set_keypoints(id_b, quantizer.keypoints(id_b))
-    geometry = TwoViewGeometryRecord.from_pose(status, pose.rotation, pose.translation, index_matches)
+    geometry = PairGeometry.from_pose(status, pose.rotation, pose.translation, index_matches)
     db.write_pair(id_a, id_b, index_matches, geometry)
-    return status
+
+
+def _database_pair_statistics(db: ErpDatabase) -> dict:
+    """Pairs in the database by outcome, and the median inlier count of the verified ones."""
+    outcome = {int(Config.CALIBRATED): "ok", int(Config.PANORAMIC): "pure_rotation"}
+    counts = {"ok": 0, "pure_rotation": 0, "failed": 0}
+    inliers = []
+    for id1, id2 in db.pairs():
+        geometry = db.read_two_view_geometry(id1, id2)
+        status = outcome.get(int(geometry.config), "failed") if geometry is not None else "failed"
+        counts[status] += 1
+        if status != "failed":
+            inliers.append(len(geometry.inlier_matches))
+    return {**counts, "median_inliers": float(np.median(inliers)) if inliers else 0.0}
 
 
 def match_into_database(
     infos: list[ImageInfo], database_path: Path, options: ReconstructOptions, progress: bool = True
 ) -> dict:
-    """Fill the database with verified matches for the selected pairs; returns counts for the report."""
+    """Fill the database with verified matches for the selected pairs; returns pair counts for the report:
+    ``selected``, ``matched`` (this run; the rest were already in the database) and, over the whole
+    database, ``ok``, ``pure_rotation``, ``failed`` and ``median_inliers``."""
     pairs = select_pairs(len(infos), options.pairs, options.window)
     matcher = load_matcher(options.matcher, **options.matcher_options)
     masks = _masks(infos, options)
     cache = _ImageCache(options.max_size)
-    counts = {"pairs": len(pairs), "skipped_existing": 0, "ok": 0, "pure_rotation": 0, "failed": 0}
     with ErpDatabase(database_path) as db:
         ids = [db.add_image(info.name, info.width, info.height) for info in infos]
         quantizer = KeypointQuantizer.from_database(db, options.cell_size)
-        done = {tuple(sorted(p)) for p in db.pairs()}
+        done = set(db.pairs())
         todo = [(i, j) for i, j in pairs if tuple(sorted((ids[i], ids[j]))) not in done]
-        counts["skipped_existing"] = len(pairs) - len(todo)
         for i, j in tqdm(todo, desc=f"matching ({options.matcher})", unit="pair", disable=not progress):
             rgb_a, rgb_b = cache.get(infos[i]), cache.get(infos[j])
             matches = match_pair(matcher, rgb_a, rgb_b, infos[i], infos[j], masks)
-            status = _verify_and_store(db, quantizer, (ids[i], ids[j]), matches, options, rgb_a.shape[1])
-            counts[status] += 1
-    return counts
+            _verify_and_store(db, quantizer, (ids[i], ids[j]), matches, options, rgb_a.shape[1])
+        return {"selected": len(pairs), "matched": len(todo), **_database_pair_statistics(db)}
 
 
 def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions | None = None, progress: bool = True) -> dict:
