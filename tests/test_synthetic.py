@@ -179,3 +179,30 @@ def test_threads_do_not_change_the_render(scene: syn.Scene) -> None:
     one = syn.render_erp(scene, R, t, 128, 64, threads=1)
     two = syn.render_erp(scene, R, t, 128, 64, threads=2)
     assert np.array_equal(one[0], two[0]) and np.array_equal(one[1], two[1])
+
+
+def test_render_view_normals_tripod_and_corner_darkening(scene: syn.Scene) -> None:
+    R, t = np.eye(3), -np.array([0.0, -1.5, 0.3])  # level camera, 1.5 m high
+    plain = syn.render_view(scene, R, t, 128, 64, supersample=1, normals=True, threads=1)
+    n = plain["normals"]
+    np.testing.assert_allclose(np.linalg.norm(n, axis=-1), 1.0, atol=1e-5)
+    assert np.all(np.einsum("hwc,hwc->hw", n, sphere.bearing_grid(128, 64)) < 0)  # facing the camera
+    assert np.allclose(n[-1], (0.0, -1.0, 0.0), atol=1e-4)  # the floor (or rug) below points up (-y)
+    # a tripod top (a disc of radius 5 cm, 25 cm under the camera) darkens the nadir
+    pole = syn.render_view(scene, R, t, 128, 64, supersample=1, tripod_radius=0.05, threads=1)
+    np.testing.assert_allclose(pole["depth"][-1], 0.25 / np.cos(np.pi / 128), rtol=1e-4)
+    assert pole["rgb"][-1].mean() < 0.12 < plain["rgb"][-1].mean()
+    assert np.array_equal(pole["depth"][:32], plain["depth"][:32])  # the upper half is unchanged
+    rows = np.flatnonzero((pole["depth"] != plain["depth"]).any(1))
+    blob_deg = 90 - ((rows.min() + 0.5) / 64 * 180 - 90)  # angular radius of the blob around the nadir
+    assert abs(blob_deg - np.degrees(np.arctan(0.05 / 0.25))) < 3
+    # ambient occlusion darkens where the floor meets the walls, not the middle of a wall
+    lit = syn.render_view(scene, R, t, 128, 64, supersample=1, occlusion=0.8, threads=1)
+    ratio = lit["rgb"].mean(-1) / np.maximum(plain["rgb"].mean(-1), 1e-3)
+    phi = (np.arange(64) + 0.5) / 64 * 180 - 90
+    corner_rows = np.abs(phi - np.degrees(np.arctan(1.5 / 2.8))) < 2  # the floor-wall line behind (z = -2.5)
+    mid_rows = np.abs(phi + 5) < 3
+    cols = np.r_[0:3, 125:128]  # looking along -z: bare wall and floor
+    ratio = ratio[:, cols]
+    assert ratio[corner_rows].mean() < 0.9 * ratio[mid_rows].mean()
+    assert ratio[mid_rows].mean() > 0.95

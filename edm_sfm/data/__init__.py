@@ -1,5 +1,14 @@
-"""Data: synthetic indoor 360° scenes with exact ground truth (the bundled sample)."""
+"""Data: synthetic indoor 360° scenes with exact ground truth, dense GT correspondences, datasets and readers.
 
-from edm_sfm.data.synthetic import load_poses, make_sample, render_erp, sample_scene, sample_trajectory
+* :mod:`~edm_sfm.data.synthetic` - meshes, ray-cast ERP renderer, the bundled sample;
+* :mod:`~edm_sfm.data.layouts` - procedural floor plans, furniture, lights, walk-through trajectories;
+* :mod:`~edm_sfm.data.generate` - dataset folders (images, depth, sparse, pairs.txt, scene.ply);
+* :mod:`~edm_sfm.data.correspondence` - ``gt_warp`` and ``overlap`` from depth and poses;
+* :mod:`~edm_sfm.data.dataset` - ``PairDataset`` (torch) with the azimuth-roll augmentation;
+* :mod:`~edm_sfm.data.readers` - Stanford2D3D, Matterport3D (prepared ERP), Replica 360;
+* :mod:`~edm_sfm.data.cli` - ``edm-sfm data synth | pairs | show``.
+"""
 
-__all__ = ["load_poses", "make_sample", "render_erp", "sample_scene", "sample_trajectory"]
+from edm_sfm.data.synthetic import load_poses, make_sample, render_erp, render_view, sample_scene, sample_trajectory
+
+__all__ = ["load_poses", "make_sample", "render_erp", "render_view", "sample_scene", "sample_trajectory"]

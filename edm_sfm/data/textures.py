@@ -186,7 +186,7 @@ def wood(shape: tuple[int, int], rng: np.random.Generator, plank_width: int = 34
 
 def tiles(shape: tuple[int, int], rng: np.random.Generator, tile: int = 58, grout: int = 3,
           palette: tuple[tuple[float, float, float], ...] = ((0.82, 0.80, 0.75), (0.55, 0.57, 0.60), (0.70, 0.62, 0.52)),
-          stone: float = 0.25) -> np.ndarray:
+          stone: float = 0.25, names: tuple[str, ...] = DETAIL_PHOTOS) -> np.ndarray:
     """Square ceramic / stone tiles with per-tile colour and stone detail, and grey grout lines."""
     h, w = shape
     out = np.empty((h, w, 3), np.float32)
@@ -194,7 +194,7 @@ def tiles(shape: tuple[int, int], rng: np.random.Generator, tile: int = 58, grou
         for x0 in range(0, w, tile):
             th, tw = min(tile, h - y0), min(tile, w - x0)
             colour = jitter_colour(palette[int(rng.integers(len(palette)))], rng, 0.06)
-            tone = 1.0 + stone * detail((tile, tile), rng)[:th, :tw]
+            tone = 1.0 + stone * detail((tile, tile), rng, names)[:th, :tw]
             out[y0:y0 + th, x0:x0 + tw] = tone[..., None] * colour
     lines = (np.arange(h) % tile < grout)[:, None] | (np.arange(w) % tile < grout)[None, :]
     out[lines] = np.array([0.35, 0.34, 0.33], np.float32) * rng.uniform(0.9, 1.1)
@@ -202,13 +202,13 @@ def tiles(shape: tuple[int, int], rng: np.random.Generator, tile: int = 58, grou
 
 
 def bricks(shape: tuple[int, int], rng: np.random.Generator, brick: tuple[int, int] = (14, 42), mortar: int = 2,
-           base: tuple[float, float, float] = (0.62, 0.30, 0.22)) -> np.ndarray:
+           base: tuple[float, float, float] = (0.62, 0.30, 0.22), names: tuple[str, ...] = DETAIL_PHOTOS) -> np.ndarray:
     """A brick wall in running bond: per-brick colour and texture, light mortar joints."""
     h, w = shape
     bh, bw = brick
     out = np.empty((h, w, 3), np.float32)
     out[:] = np.array([0.78, 0.76, 0.72], np.float32)
-    texture = detail((h, w), rng)
+    texture = detail((h, w), rng, names)
     for row, y0 in enumerate(range(0, h, bh)):
         offset = (bw // 2) * (row % 2) + int(rng.integers(-3, 4))
         for x0 in range(-offset, w, bw):
@@ -288,3 +288,51 @@ def photo_tiles(shape: tuple[int, int], rng: np.random.Generator, tile: int = 12
             crop = random_crop(photo(names[int(rng.integers(len(names)))]), (tile, tile), rng)
             out[y0:y0 + tile, x0:x0 + tile] = crop[:h - y0, :w - x0]
     return out
+
+
+def carpet(shape: tuple[int, int], rng: np.random.Generator, rgb: tuple[float, float, float] = (0.45, 0.40, 0.36),
+           pile: float = 0.10) -> np.ndarray:
+    """Carpet: a fine, low-contrast random pile with a faint mottle (weak texture, like real carpets)."""
+    fine = cv2.GaussianBlur(rng.standard_normal(shape).astype(np.float32), (0, 0), 0.7)
+    fine /= fine.std() + 1e-6
+    tone = 1.0 + pile * fine + 0.05 * smooth_noise(shape, rng, (50.0, 50.0), 2)
+    return to_uint8(tone[..., None] * jitter_colour(rgb, rng, 0.1))
+
+
+# --- train / test split of the texture sources ---------------------------------------------
+
+SPLITS = ("train", "test")
+SPLIT_SEED = {"train": 0x7EA1, "test": 0x7E57}  # separate seed streams for procedural materials
+
+
+def split_names(names: tuple[str, ...], split: str, every: int = 4) -> tuple[str, ...]:
+    """A deterministic, disjoint partition of ``names``: every ``every``-th name (sorted) is held out for ``test``."""
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, not {split!r}")
+    ordered = sorted(names)
+    held = {n for k, n in enumerate(ordered) if k % every == every - 1}
+    return tuple(n for n in ordered if (n in held) == (split == "test"))
+
+
+@dataclass(frozen=True)
+class TexturePool:
+    """The texture sources of one split: colour photos (pictures, murals), grey photos and detail textures,
+    disjoint between ``train`` and ``test``; ``seed_tag`` separates the procedural seed streams."""
+
+    split: str = "train"
+
+    @property
+    def colour(self) -> tuple[str, ...]:
+        return split_names(available_photos(COLOUR_PHOTOS), self.split)
+
+    @property
+    def grey(self) -> tuple[str, ...]:
+        return split_names(available_photos(GREY_PHOTOS), self.split)
+
+    @property
+    def detail(self) -> tuple[str, ...]:
+        return tuple(n for n in self.grey if n in DETAIL_PHOTOS) or self.grey
+
+    @property
+    def seed_tag(self) -> int:
+        return SPLIT_SEED[self.split]
