@@ -6,15 +6,20 @@ from ..errors import InputError
 from .base import Matcher, Matches
 from .pairs import exhaustive_pairs, select_pairs, sequential_pairs
 
-MATCHERS = ("sift",)
+MATCHERS = ("sift", "edm")
 
 
 def load_matcher(name: str, **options) -> Matcher:
-    """A matcher by name: ``sift`` (baseline)."""
+    """A matcher by name: ``sift`` (baseline) or ``edm`` (dense; ``weights=`` a safetensors file of ours or the
+    authors' TorchScript release, default: the shipped weights)."""
     if name == "sift":
         from .sift import SiftMatcher
 
         return SiftMatcher(**options)
+    if name == "edm":
+        from .edm import load_edm_matcher
+
+        return load_edm_matcher(**options)
     raise InputError(f"unknown matcher {name!r} (choose from: {', '.join(MATCHERS)})")
 
 

@@ -1,0 +1,215 @@
+"""Two-view benchmark on the paper's protocol: relative pose from bearings by the foundation's solver,
+error = max(rotation angle, translation-direction angle folded to [0, 90]), failures 90°, AUC@5/10/20.
+
+``edm-sfm bench two-view DATASET [--matcher sift edm ...] [--weights W] [--official model.pt] [--json]``.
+``register(bench_subparsers)`` adds the command to a ``bench`` group. A DATASET is one scene folder or a
+root of scene folders (the data engine's layout). A scene holds ``images/``, its true cam_from_world poses
+(``poses.json`` as ``make_sample`` writes, or a ``sparse/`` COLMAP model), optionally ``depth/*.npy`` and
+``pairs.txt`` (see :func:`load_pairs`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..errors import InputError
+from ..geometry import direction_angle_deg, relative_pose, rotation_angle_deg
+
+THRESHOLDS = (5.0, 10.0, 20.0)
+FAILURE_DEG = 90.0
+
+
+def pose_auc(errors: Sequence[float], thresholds: Sequence[float] = THRESHOLDS) -> list[float]:
+    """Area under the recall-vs-error curve up to each threshold, in percent (SuperGlue's pose AUC)."""
+    errors = np.sort(np.nan_to_num(np.asarray(errors, dtype=np.float64), nan=FAILURE_DEG))
+    if not len(errors):
+        return [0.0 for _ in thresholds]
+    recall = (np.arange(len(errors)) + 1) / len(errors)
+    errors, recall = np.r_[0.0, errors], np.r_[0.0, recall]
+    aucs = []
+    for t in thresholds:
+        last = np.searchsorted(errors, t)
+        e = np.r_[errors[:last], t]
+        r = np.r_[recall[:last], recall[last - 1]]
+        aucs.append(float(np.trapezoid(r, x=e) / t * 100.0))
+    return aucs
+
+
+def pose_error_deg(rotation: np.ndarray, translation: np.ndarray, rotation_gt: np.ndarray,
+                   translation_gt: np.ndarray) -> float:
+    """max(rotation angle, translation-direction angle folded to [0, 90]); 90 when t is zero or undefined."""
+    err_r = rotation_angle_deg(rotation, rotation_gt)
+    err_t = direction_angle_deg(translation, translation_gt)
+    if not math.isfinite(err_t):
+        return FAILURE_DEG
+    return float(min(max(err_r, min(err_t, 180.0 - err_t)), FAILURE_DEG))
+
+
+def relative_gt(pose_a: tuple[np.ndarray, np.ndarray], pose_b: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """cam_b_from_cam_a (R, t) of two cam_from_world poses."""
+    (ra, ta), (rb, tb) = pose_a, pose_b
+    rotation = rb @ ra.T
+    return rotation, tb - rotation @ ta
+
+
+def pair_overlap(depth_a: np.ndarray, depth_b: np.ndarray, pose_a, pose_b) -> float:
+    """GT overlap of a pair (the data package's depth-consistency rule, the weaker direction)."""
+    from ..data.correspondence import overlap
+
+    return overlap(depth_a, depth_b, pose_a, pose_b)
+
+
+def _scene_poses(scene: Path) -> dict:
+    if (scene / "poses.json").exists():
+        from ..data.synthetic import load_poses
+
+        return load_poses(scene)
+    if (scene / "sparse").is_dir():
+        from ..data.generate import load_poses as load_sparse
+
+        return load_sparse(scene)
+    raise InputError(f"{scene}: no poses.json or sparse/ model with the true poses")
+
+
+def _scenes(dataset: Path) -> list[Path]:
+    if (dataset / "poses.json").exists() or (dataset / "pairs.txt").exists():
+        return [dataset]
+    scenes = sorted(p for p in dataset.iterdir() if p.is_dir() and (p / "pairs.txt").exists()) if dataset.is_dir() else []
+    if not scenes:
+        raise InputError(f"{dataset}: not a dataset (images/ with poses.json or pairs.txt, or scene folders)")
+    return scenes
+
+
+def load_pairs(dataset: str | Path, window: int = 2, min_overlap: float = 0.3) -> list[tuple[Path, str, str]]:
+    """The benchmark's pairs ``(scene folder, name_a, name_b)`` of a DATASET (one scene or a root of scenes).
+
+    A scene's ``pairs.txt`` (``name_a name_b [overlap]`` a line) gives its pairs, filtered by the overlap
+    column; otherwise every pair at most ``window`` apart in name order, filtered by the GT overlap from
+    ``depth/`` when present.
+    """
+    pairs = []
+    for scene in _scenes(Path(dataset)):
+        listed = scene / "pairs.txt"
+        if listed.exists():
+            for line in listed.read_text().splitlines():
+                fields = line.split()
+                if len(fields) >= 2 and not line.startswith("#"):
+                    if len(fields) < 3 or float(fields[2]) >= min_overlap:
+                        pairs.append((scene, fields[0], fields[1]))
+            continue
+        names = sorted(p.name for p in (scene / "images").iterdir() if not p.name.startswith("."))
+        candidates = [(a, b) for i, a in enumerate(names) for b in names[i + 1:i + 1 + window]]
+        depth = scene / "depth"
+        poses = _scene_poses(scene) if depth.is_dir() and min_overlap > 0 else None
+        for a, b in candidates:
+            da, db = depth / (Path(a).stem + ".npy"), depth / (Path(b).stem + ".npy")
+            if poses is not None and da.exists() and db.exists():
+                if pair_overlap(np.load(da), np.load(db), poses[a], poses[b]) < min_overlap:
+                    continue
+            pairs.append((scene, a, b))
+    return pairs
+
+
+def run_two_view(dataset: str | Path, matchers: dict[str, object], window: int = 2, min_overlap: float = 0.3,
+                 max_pairs: int | None = None, max_error_deg: float = 0.5, progress: bool = False) -> dict:
+    """AUC@5/10/20, median error and seconds per pair of every matcher (name -> object with ``match``)."""
+    from tqdm import tqdm
+
+    from ..images import read_rgb
+
+    dataset = Path(dataset)
+    pairs = load_pairs(dataset, window, min_overlap)
+    pairs = pairs[:max_pairs] if max_pairs else pairs
+    if not pairs:
+        raise InputError(f"{dataset}: no pairs to benchmark")
+    poses = {scene: _scene_poses(scene) for scene in {p[0] for p in pairs}}
+    images: dict[Path, np.ndarray] = {}
+    results = {"dataset": str(dataset), "pairs": len(pairs), "matchers": {}}
+    for name, matcher in matchers.items():
+        errors, seconds, counts = [], [], []
+        for scene, a, b in tqdm(pairs, desc=f"two-view ({name})", disable=not progress, unit="pair"):
+            path_a, path_b = scene / "images" / a, scene / "images" / b
+            for path in (path_a, path_b):
+                if path not in images:
+                    images[path] = read_rgb(path)
+            started = time.perf_counter()
+            matches = matcher.match(images[path_a], images[path_b])
+            estimate = relative_pose(matches.bearings_a, matches.bearings_b, max_error_deg=max_error_deg)
+            seconds.append(time.perf_counter() - started)
+            counts.append(len(matches))
+            rotation_gt, translation_gt = relative_gt(poses[scene][a], poses[scene][b])
+            if estimate.status == "failed":
+                errors.append(FAILURE_DEG)
+            else:
+                errors.append(pose_error_deg(estimate.rotation, estimate.translation, rotation_gt, translation_gt))
+        aucs = pose_auc(errors)
+        results["matchers"][name] = {
+            **{f"auc@{int(t)}": auc for t, auc in zip(THRESHOLDS, aucs)},
+            "median_error_deg": float(np.median(errors)), "seconds_per_pair": float(np.mean(seconds)),
+            "mean_matches": float(np.mean(counts)), "errors_deg": [float(e) for e in errors]}
+    return results
+
+
+def format_table(results: dict) -> str:
+    lines = [f"{results['dataset']}: {results['pairs']} pairs",
+             f"{'matcher':<14}{'AUC@5':>8}{'AUC@10':>8}{'AUC@20':>8}{'median°':>9}{'matches':>9}{'s/pair':>8}"]
+    for name, r in results["matchers"].items():
+        lines.append(f"{name:<14}{r['auc@5']:>8.2f}{r['auc@10']:>8.2f}{r['auc@20']:>8.2f}"
+                     f"{r['median_error_deg']:>9.2f}{r['mean_matches']:>9.0f}{r['seconds_per_pair']:>8.2f}")
+    return "\n".join(lines)
+
+
+def build_matchers(names: Sequence[str], weights: str | None, official: str | None, device: str) -> dict:
+    from ..matching import load_matcher
+
+    matchers = {}
+    for name in names:
+        if name == "edm":
+            from ..matching.edm import load_edm_matcher
+
+            matchers[name] = load_edm_matcher(weights, device=device)
+        else:
+            matchers[name] = load_matcher(name)
+    if official:
+        from ..matching.official import OfficialEdmMatcher
+
+        matchers["edm-official"] = OfficialEdmMatcher(official, device=device)
+    return matchers
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add ``two-view`` to a ``bench`` command's subparsers."""
+    from ..cli import _common  # -q / -v like every other command
+
+    p = subparsers.add_parser("two-view", parents=[_common()], help="relative-pose AUC@5/10/20 of matchers on a dataset",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("dataset", type=Path, help="a scene folder or a root of scene folders")
+    p.add_argument("--matcher", nargs="+", default=["sift"], help="matchers to compare (default: sift)")
+    p.add_argument("--weights", default=None, help="EDM weights for --matcher edm (safetensors, or a TorchScript release)")
+    p.add_argument("--official", default=None, metavar="MODEL_PT", help="also benchmark the authors' TorchScript release")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--window", type=int, default=2, help="without pairs.txt: pairs at most this far apart (default 2)")
+    p.add_argument("--min-overlap", type=float, default=0.3, help="minimum GT overlap of a pair (default 0.3)")
+    p.add_argument("--max-pairs", type=int, default=None)
+    p.add_argument("--max-error", type=float, default=0.5, metavar="DEG", help="RANSAC inlier threshold (default 0.5°)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    p.set_defaults(func=_cmd_two_view)
+    return p
+
+
+def _cmd_two_view(args: argparse.Namespace) -> int:
+    matchers = build_matchers(args.matcher, args.weights, args.official, args.device)
+    results = run_two_view(args.dataset, matchers, args.window, args.min_overlap, args.max_pairs, args.max_error,
+                           progress=not args.quiet and not args.json)
+    if args.out:
+        args.out.write_text(json.dumps(results, indent=2))
+    print(json.dumps(results, indent=2) if args.json else format_table(results))
+    return 0

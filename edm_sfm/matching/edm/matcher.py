@@ -1,0 +1,156 @@
+"""``EdmMatcher``: the EDM network behind the matcher protocol (HxWx3 uint8 RGB in, ``Matches`` out)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import cv2
+import numpy as np
+import torch
+
+from ...errors import InputError
+from ...sphere import bearing_to_grid, grid_to_bearing, grid_to_pixel
+from ..base import Matches
+from .layers import base_grid, upsample_bearings, upsample_erp
+from .model import EDM, load_model, normalise_images
+from .sampling import SAMPLE_MODES, sample_warp
+
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "edm_small.safetensors"
+
+
+def resolve_device(device: str | None) -> torch.device:
+    if device in (None, "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def prepare_images(rgbs: Sequence[np.ndarray], size: tuple[int, int], device: torch.device) -> torch.Tensor:
+    """HxWx3 uint8 RGB ERP images -> ImageNet-normalised (B, 3, h, w) at ``size`` (w, h)."""
+    out = []
+    for rgb in rgbs:
+        rgb = np.asarray(rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise InputError(f"expected an HxWx3 RGB image, got shape {rgb.shape}")
+        if (rgb.shape[1], rgb.shape[0]) != tuple(size):
+            rgb = cv2.resize(rgb, tuple(size), interpolation=cv2.INTER_AREA)
+        out.append(torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1))
+    return normalise_images(torch.stack(out).to(device).float() / 255.0)
+
+
+def resize_warp(warp: torch.Tensor, certainty: torch.Tensor, size_a: tuple[int, int],
+                size_b: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Upsample one warp (H, 2W, 4) / certainty (H, 2W) so its A half has A's size and its B half B's
+    ((w, h) each, equal heights); matches are interpolated as 3-D bearings, so across the seam too."""
+    if size_a[1] != size_b[1]:
+        raise InputError("the two panoramas must have the same height to share one warp")
+    width = warp.shape[1] // 2
+    halves = []
+    for matched, cert, (w, h), own_first in ((warp[:, :width, 2:], certainty[:, :width], size_a, True),
+                                             (warp[:, width:, :2], certainty[:, width:], size_b, False)):
+        bearings = grid_to_bearing(matched.float()).permute(2, 0, 1)[None]
+        matched = bearing_to_grid(upsample_bearings(bearings, (h, w))[0].permute(1, 2, 0))
+        own = base_grid(1, h, w, warp.device)[0]
+        halves.append((torch.cat([own, matched] if own_first else [matched, own], -1),
+                       upsample_erp(cert[None, None].float(), (h, w))[0, 0]))
+    return torch.cat([halves[0][0], halves[1][0]], 1), torch.cat([halves[0][1], halves[1][1]], 1)
+
+
+class WarpMatcher:
+    """A dense matcher: subclasses give ``_warp(A, B)`` on prepared (1, 3, h, w) tensors; this class samples
+    the warp into :class:`Matches` in the pixels of the input images."""
+
+    name = "warp"
+
+    def __init__(self, device: str | None = "auto", size: tuple[int, int] = (640, 320), sample: str = "paper",
+                 threshold: float = 0.8, num_matches: int | None = 5000, dense_step: int = 4, seed: int = 0,
+                 upsample: bool = True) -> None:
+        if sample not in SAMPLE_MODES:
+            raise InputError(f"unknown sampling {sample!r} (choose from {', '.join(SAMPLE_MODES)})")
+        self.device = resolve_device(device)
+        self.size, self.sample, self.threshold = tuple(size), sample, threshold
+        self.num_matches, self.dense_step, self.seed, self.upsample = num_matches, dense_step, seed, upsample
+
+    def _warp(self, image_a: torch.Tensor, image_b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        raise NotImplementedError
+
+    def match_warp(self, rgb_a: np.ndarray, rgb_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Warp (h, 2w, 4) and certainty (h, 2w) in the release layout; (h, w) the network size, or with
+        ``upsample`` and larger inputs, the inputs' size (the warp upsampled)."""
+        images = prepare_images([rgb_a, rgb_b], self.size, self.device)
+        with torch.inference_mode():
+            warp, certainty = self._warp(images[:1], images[1:])
+            size_a, size_b = (rgb_a.shape[1], rgb_a.shape[0]), (rgb_b.shape[1], rgb_b.shape[0])
+            if self.upsample and (size_a != self.size or size_b != self.size) and size_a[1] == size_b[1] \
+                    and size_a[0] >= self.size[0]:
+                warp, certainty = resize_warp(warp, certainty, size_a, size_b)
+        return warp.float().cpu().numpy(), certainty.float().cpu().numpy()
+
+    def dense(self, rgb_a: np.ndarray, rgb_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A -> B half of the warp for dense triangulation: the network-grid coordinate in B of every pixel
+        centre of A (h, w, 2) and its certainty (h, w)."""
+        warp, certainty = self.match_warp(rgb_a, rgb_b)
+        width = warp.shape[1] // 2
+        return warp[:, :width, 2:], certainty[:, :width]
+
+    def match(self, rgb_a: np.ndarray, rgb_b: np.ndarray) -> Matches:
+        warp, certainty = self.match_warp(rgb_a, rgb_b)
+        grid_a, grid_b, scores = sample_warp(warp, certainty, self.sample, self.threshold, self.num_matches,
+                                             self.dense_step, self.seed)
+        size_a, size_b = (rgb_a.shape[1], rgb_a.shape[0]), (rgb_b.shape[1], rgb_b.shape[0])
+        return Matches.from_points(grid_to_pixel(grid_a, *size_a), grid_to_pixel(grid_b, *size_b), size_a, size_b,
+                                   scores)
+
+
+class EdmMatcher(WarpMatcher):
+    """``load_matcher("edm", weights=None, device="auto", sample="paper", threshold=0.8, num_matches=5000,
+    dense_step=4, size=None, precision="auto", seed=0)``.
+
+    ``weights``: a safetensors file from ``edm-sfm train`` (default: the shipped ``edm_small.safetensors``);
+    ``model``: an :class:`EDM` instance instead (tests, benchmarks); ``size``: the matching resolution
+    (default: the one the weights were trained at, ``config.size``); ``precision``: "auto" (bf16 on CUDA,
+    fp32 on CPU), "fp32", "fp16", "bf16".
+    """
+
+    name = "edm"
+
+    def __init__(self, weights: str | Path | None = None, model: EDM | None = None, precision: str = "auto",
+                 size: tuple[int, int] | None = None, **options) -> None:
+        if model is None:
+            path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
+            if not path.exists():
+                raise InputError(f"EDM weights not found: {path} (train some with `edm-sfm train`, or pass "
+                                 "weights=PATH; a TorchScript model.pt of the authors goes through the official adapter)")
+            model = load_model(path)
+        super().__init__(size=tuple(size or model.config.size), **options)
+        self.model = model.to(self.device).eval()
+        if precision == "auto":
+            precision = "bf16" if self.device.type == "cuda" else "fp32"
+        self.dtype = {"fp32": None, "fp16": torch.float16, "bf16": torch.bfloat16}[precision]
+
+    def _warp(self, image_a: torch.Tensor, image_b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.autocast(self.device.type, dtype=self.dtype or torch.float32, enabled=self.dtype is not None):
+            warp, certainty = self.model.match(image_a, image_b)
+        return warp[0], certainty[0]
+
+    def match_batch(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Warps and certainties of several pairs in one forward pass (network size)."""
+        a = prepare_images([p[0] for p in pairs], self.size, self.device)
+        b = prepare_images([p[1] for p in pairs], self.size, self.device)
+        with torch.inference_mode(), torch.autocast(self.device.type, dtype=self.dtype or torch.float32,
+                                                    enabled=self.dtype is not None):
+            warp, certainty = self.model.match(a, b)
+        return [(w.float().cpu().numpy(), c.float().cpu().numpy()) for w, c in zip(warp, certainty)]
+
+
+def load_edm_matcher(weights: str | Path | None = None, **options) -> WarpMatcher:
+    """``load_matcher("edm", ...)``: a TorchScript file (``.pt``, ``.pth``, ``.ts``, ``.jit``) is the authors'
+    release (:class:`~edm_sfm.matching.official.OfficialEdmMatcher`), anything else this package's weights."""
+    if weights is not None and Path(weights).suffix.lower() in (".pt", ".pth", ".ts", ".jit"):
+        from ..official import OfficialEdmMatcher
+
+        options.pop("precision", None)
+        options.pop("model", None)
+        return OfficialEdmMatcher(weights, **options)
+    return EdmMatcher(weights, **options)

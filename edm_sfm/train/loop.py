@@ -1,0 +1,221 @@
+"""The training loop: AdamW with the paper's two learning rates, deterministic data order and augmentation
+(functions of seed and step, so a resumed run continues identically), checkpoints, CSV/JSON logs."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from ..matching.edm.model import CONFIGS, EDM, normalise_images, save_weights
+from ..sphere import angle_between, grid_to_bearing
+from .augment import random_roll
+from .loss import edm_loss
+
+_TENSOR_KEYS = ("image_a", "image_b", "flow_a", "flow_b", "certainty_a", "certainty_b")
+
+
+@dataclass
+class TrainConfig:
+    """Everything that defines a run (stored in every checkpoint)."""
+
+    out: str
+    model: str = "small"
+    steps: int = 1000
+    batch_size: int = 4
+    lr: float = 1e-4  # decoders and refiners (paper)
+    lr_encoder: float = 5e-6  # encoder (paper; raise it when training from scratch)
+    weight_decay: float = 1e-2
+    lam: float = 0.01
+    seed: int = 0
+    device: str = "cpu"
+    amp: str = "none"  # "none" | "bf16" | "fp16" (CUDA)
+    roll_augment: bool = True
+    init: str = "scratch"  # "scratch" | "xfeat"
+    xfeat_weights: str | None = None
+    checkpoint_every: int = 500
+    log_every: int = 10
+    log_format: str = "csv"  # "csv" | "json"
+    workers: int = 0
+    grad_clip: float = 1.0
+    time_limit_s: float | None = None  # stop (with a checkpoint) after this many seconds
+    extra: dict = field(default_factory=dict)
+
+
+def collate(items: Sequence[dict]) -> dict[str, torch.Tensor]:
+    """Stack the tensors the loss needs (names and other fields are dropped)."""
+    return {k: torch.stack([torch.as_tensor(it[k]) for it in items]) for k in _TENSOR_KEYS}
+
+
+def build_model(config: TrainConfig) -> EDM:
+    torch.manual_seed(config.seed)
+    model = EDM(CONFIGS[config.model])
+    if config.init == "xfeat":
+        from ..matching.edm.encoder import load_xfeat_backbone
+
+        load_xfeat_backbone(model.encoder, config.xfeat_weights)
+    elif config.init != "scratch":
+        raise ValueError(f"unknown init {config.init!r}")
+    return model.to(config.device)
+
+
+def build_optimizer(model: EDM, config: TrainConfig) -> torch.optim.AdamW:
+    groups = [{"params": model.encoder_parameters(), "lr": config.lr_encoder},
+              {"params": model.head_parameters(), "lr": config.lr}]
+    return torch.optim.AdamW(groups, weight_decay=config.weight_decay)
+
+
+def _batches(n: int, batch_size: int, seed: int, start_step: int, steps: int) -> Iterable[list[int]]:
+    """Index batches of steps [start_step, steps): epoch e is a permutation seeded by (seed, e)."""
+    per_epoch = max(1, n // batch_size)
+    for step in range(start_step, steps):
+        epoch, k = divmod(step, per_epoch)
+        order = torch.randperm(n, generator=torch.Generator().manual_seed(seed * 100003 + epoch))
+        yield order[k * batch_size:(k + 1) * batch_size].tolist() if n >= batch_size else order.tolist()
+
+
+class _Augmented(Dataset):
+    """Roll-augments item i of step s with a generator seeded by (seed, s, position in the batch)."""
+
+    def __init__(self, dataset: Dataset, seed: int, enabled: bool) -> None:
+        self.dataset, self.seed, self.enabled = dataset, seed, enabled
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, key: tuple[int, int, int]) -> dict:
+        index, step, slot = key
+        item = self.dataset[index]
+        if not self.enabled:
+            return item
+        return random_roll(item, torch.Generator().manual_seed((self.seed * 1000003 + step) * 64 + slot))
+
+
+def save_checkpoint(path: Path, model: EDM, optimizer: torch.optim.Optimizer, step: int, config: TrainConfig) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": step,
+                "config": asdict(config), "model_config": model.config.to_json(),
+                "torch_rng": torch.get_rng_state()}, tmp)
+    tmp.replace(path)
+
+
+def load_checkpoint(path: Path, model: EDM, optimizer: torch.optim.Optimizer) -> int:
+    """Restore model, optimizer and RNG from a checkpoint (``weights_only=True``); returns its step."""
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    torch.set_rng_state(state["torch_rng"])
+    return int(state["step"])
+
+
+class _Log:
+    def __init__(self, path: Path, fmt: str, append: bool) -> None:
+        self.path, self.fmt = path, fmt
+        self.fields: list[str] | None = None
+        if not append and path.exists():
+            path.unlink()
+
+    def write(self, row: dict) -> None:
+        if self.fmt == "json":
+            with self.path.open("a") as f:
+                f.write(json.dumps(row) + "\n")
+            return
+        new = not self.path.exists()
+        self.fields = self.fields or list(row)
+        with self.path.open("a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=self.fields, extrasaction="ignore")
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+
+
+def _autocast(config: TrainConfig):
+    if config.amp == "none" or not config.device.startswith("cuda"):
+        return torch.autocast("cpu", enabled=False)
+    return torch.autocast("cuda", dtype=torch.bfloat16 if config.amp == "bf16" else torch.float16)
+
+
+def train(config: TrainConfig, dataset: Dataset, resume: bool = False, progress: bool = True) -> dict:
+    """Train on ``dataset`` (items as ``edm_sfm.data.dataset.PairDataset``'s) and write, under ``config.out``:
+    ``checkpoints/last.pt`` (every ``checkpoint_every`` steps and at the end), ``log.csv`` or ``log.jsonl``,
+    ``model.safetensors``. ``resume`` continues from ``checkpoints/last.pt`` when it exists."""
+    from tqdm import tqdm
+
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    model = build_model(config)
+    optimizer = build_optimizer(model, config)
+    scaler = torch.amp.GradScaler("cuda", enabled=config.amp == "fp16" and config.device.startswith("cuda"))
+    ckpt = out / "checkpoints" / "last.pt"
+    start = load_checkpoint(ckpt, model, optimizer) if resume and ckpt.exists() else 0
+    log = _Log(out / ("log.jsonl" if config.log_format == "json" else "log.csv"), config.log_format, start > 0)
+    data = _Augmented(dataset, config.seed, config.roll_augment)
+    sampler = [[(i, step, slot) for slot, i in enumerate(batch)]
+               for step, batch in zip(range(start, config.steps),
+                                      _batches(len(dataset), config.batch_size, config.seed, start, config.steps))]
+    loader = DataLoader(data, batch_sampler=sampler, collate_fn=collate, num_workers=config.workers)
+    model.train()
+    bar = tqdm(total=config.steps, initial=start, disable=not progress, unit="step", dynamic_ncols=True)
+    started, pairs, loss_value, step = time.perf_counter(), 0, float("nan"), start
+    for step, batch in enumerate(loader, start=start + 1):
+        batch = {k: v.to(config.device) for k, v in batch.items()}
+        with _autocast(config):
+            preds = model(normalise_images(batch["image_a"]), normalise_images(batch["image_b"]))
+        flow = torch.cat([batch["flow_a"], batch["flow_b"]])
+        certainty = torch.cat([batch["certainty_a"], batch["certainty_b"]])
+        loss, parts = edm_loss(preds, flow, certainty, config.lam)
+        optimizer.zero_grad(set_to_none=True)
+        scaler.scale(loss).backward()
+        scaler.unscale_(optimizer)
+        torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+        scaler.step(optimizer)
+        scaler.update()
+        loss_value = float(loss.detach())
+        pairs += len(batch["image_a"])
+        rate = pairs / (time.perf_counter() - started)
+        bar.update(1)
+        bar.set_postfix(loss=f"{loss_value:.4f}", pairs_s=f"{rate:.2f}")
+        if step % config.log_every == 0 or step == config.steps:
+            log.write({"step": step, "loss": loss_value, **parts, "pairs_per_s": rate,
+                       "elapsed_s": time.perf_counter() - started})
+        out_of_time = config.time_limit_s is not None and time.perf_counter() - started > config.time_limit_s
+        if step % config.checkpoint_every == 0 or step == config.steps or out_of_time:
+            save_checkpoint(ckpt, model, optimizer, step, config)
+        if out_of_time:
+            break
+    bar.close()
+    done = step if start < config.steps else start
+    if len(dataset):
+        height, width = dataset[0]["image_a"].shape[-2:]
+        model.config = replace(model.config, size=(int(width), int(height)))  # the matcher's default resolution
+    save_weights(model.eval(), out / "model.safetensors",
+                 {"steps": str(done), "train_config": json.dumps(asdict(config))})
+    return {"steps": done, "start_step": start, "final_loss": loss_value, "out": str(out),
+            "seconds": time.perf_counter() - started}
+
+
+@torch.inference_mode()
+def evaluate(model: EDM, batches: Iterable[dict[str, torch.Tensor]], device: str = "cpu") -> dict[str, float]:
+    """Angular error (degrees) of the final A→B matches at GT-valid pixels: median, mean, % under 1° and 5°."""
+    model.eval()
+    errors = []
+    for batch in batches:
+        warp, _ = model.match(normalise_images(batch["image_a"].to(device)), normalise_images(batch["image_b"].to(device)))
+        width = batch["image_a"].shape[-1]
+        pred = grid_to_bearing(warp[..., :width, 2:].double())
+        gt = grid_to_bearing(torch.nan_to_num(batch["flow_a"].to(device).double()))
+        valid = batch["certainty_a"].to(device) > 0.5
+        errors.append(torch.rad2deg(angle_between(pred[valid], gt[valid])).float().cpu())
+    err = torch.cat(errors) if errors else torch.zeros(0)
+    if not len(err):
+        return {"median_deg": math.nan, "mean_deg": math.nan, "under_1deg": math.nan, "under_5deg": math.nan}
+    return {"median_deg": float(err.median()), "mean_deg": float(err.mean()),
+            "under_1deg": float((err < 1).float().mean() * 100), "under_5deg": float((err < 5).float().mean() * 100)}
