@@ -25,10 +25,11 @@ from ..geometry import relative_pose
 from ..images import ImageInfo, load_mask, mask_lookup, nadir_mask, read_rgb, scan_folder
 from ..matching import load_matcher, select_pairs
 from ..matching.base import Matcher, Matches
+from .gtsam_mapper import GtsamMapperOptions, parse_scale_from, run_gtsam_mapper
 
 log = logging.getLogger(__name__)
 
-MAPPERS = ("colmap-incremental", "colmap-global")
+MAPPERS = ("colmap-incremental", "colmap-global", "gtsam")
 
 
 @dataclass
@@ -45,6 +46,7 @@ class ReconstructOptions:
     cell_size: float = 1.0  # keypoint quantisation cell, pixels of the original image
     max_error_px: float = 2.0  # two-view inlier threshold, pixels at the matching resolution
     min_inliers: int = 15
+    scale_from: str | None = None  # gtsam mapper: "camera-height=1.6" or "distance=A,B,METRES"
     matcher_options: dict = field(default_factory=dict)
 
 
@@ -147,6 +149,15 @@ def match_into_database(
         return {"selected": len(pairs), "matched": len(todo), **_database_pair_statistics(db)}
 
 
+def _run_mapper(out: Path, images: Path, options: ReconstructOptions, progress: bool):
+    """The chosen mapper on ``out/database.db``: (reconstruction or None, the mapper's own statistics)."""
+    if options.mapper == "gtsam":
+        return run_gtsam_mapper(out / "database.db", images, GtsamMapperOptions(scale_from=options.scale_from),
+                                progress)
+    with tempfile.TemporaryDirectory(prefix=".mapper-", dir=out) as scratch:  # COLMAP's numbered models
+        return run_mapper(out / "database.db", images, scratch, mapper=options.mapper.removeprefix("colmap-")), {}
+
+
 def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions | None = None, progress: bool = True) -> dict:
     """Reconstruct a folder of ERP panoramas into ``out``; returns (and writes) the report."""
     options = options or ReconstructOptions()
@@ -154,6 +165,8 @@ def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions
         raise InputError(f"unknown mapper {options.mapper!r} (choose from: {', '.join(MAPPERS)})")
     if options.max_size is not None and options.max_size < 64:
         raise InputError(f"--max-size {options.max_size}: must be at least 64 pixels")
+    if options.scale_from is not None:
+        parse_scale_from(options.scale_from)  # bad text fails before any matching
     images, out = Path(images), Path(out)
     timings: dict[str, float] = {}
 
@@ -167,8 +180,7 @@ def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions
     timings["matching"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix=".mapper-", dir=out) as scratch:  # COLMAP's numbered models
-        reconstruction = run_mapper(out / "database.db", images, scratch, mapper=options.mapper.removeprefix("colmap-"))
+    reconstruction, mapper_stats = _run_mapper(out, images, options, progress)
     timings["mapping"] = time.perf_counter() - start
 
     start = time.perf_counter()
@@ -183,11 +195,13 @@ def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions
 
     report = {
         "images": len(infos),
+        "images_dir": str(images.resolve()),
         "registered": len(registered),
         "registered_images": registered,
         "points3D": points,
         "pairs": pair_counts,
         "timings_s": {k: round(v, 3) for k, v in timings.items()},
+        "mapper": mapper_stats,
         "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
     }
     write_json(out / "report.json", report)

@@ -1,0 +1,392 @@
+"""``--mapper gtsam``: a global mapper on bearings for 360° panoramas, from a COLMAP database.
+
+Stages (timed in the returned stats): view graph (min support, rotation-cycle pruning, largest component) ->
+rotation averaging (Shonan + robust refinement) -> translation directions (MFAS, TranslationRecovery) -> tracks
+(union-find, ray triangulation) -> robust Pose3 pose graph with edge lengths from the tracks -> bundle adjustment
+on bearings alternating with re-triangulation, track completion and outlier removal -> gauge and metric scale ->
+a ``pycolmap.Reconstruction`` (EQUIRECTANGULAR cameras, trivial rigs and frames, points with tracks and colours).
+
+Gauge: the first registered image (smallest id) is the world frame (R = I, centre 0). Scale (``scale_from``):
+- ``None``: the median distance between the centres of the view graph's neighbouring cameras is 1;
+- ``camera-height=H``: the cameras are assumed roughly level (hand-held or tripod 360° cameras), so gravity is
+  the mean of the cameras' down (+y) axes; the floor is a least-squares plane fitted to the densest slab of
+  points below the lowest camera along it; the median camera height above that plane becomes H metres (no
+  floor found: a warning, and the median-baseline scale);
+- ``distance=NAME_A,NAME_B,METRES``: the centres of two named images are METRES apart.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+
+from edm_sfm import sphere
+from edm_sfm.colmap.database import ErpDatabase
+from edm_sfm.errors import InputError
+from edm_sfm.geometry import triangulate_midpoint
+from edm_sfm.sfm import rotations as rot
+from edm_sfm.sfm import translations as trans
+from edm_sfm.sfm.bundle import BundleOptions, bundle_adjust, select_tracks
+from edm_sfm.sfm.tracks import Poses, Tracks, build_tracks, filter_tracks, triangulate
+from edm_sfm.sfm.view_graph import ViewGraph, keep_nodes, largest_component, load_view_graph, prune_by_cycles
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ScaleFrom:
+    """How the metric scale is fixed: ``kind`` "baseline" (median neighbour distance = ``value``),
+    "camera-height" (``value`` metres) or "distance" (``names`` ``value`` metres apart)."""
+
+    kind: str = "baseline"
+    value: float = 1.0
+    names: tuple[str, str] | None = None
+
+
+def parse_scale_from(text: str | None) -> ScaleFrom:
+    """``None`` / "" -> median baseline 1; ``camera-height=1.6``; ``distance=a.jpg,b.jpg,2.5``."""
+    if text is None or not str(text).strip():
+        return ScaleFrom()
+    key, sep, value = str(text).strip().partition("=")
+    if not sep:
+        raise InputError(f"--scale-from {text!r}: expected camera-height=METRES or distance=NAME_A,NAME_B,METRES")
+    try:
+        if key == "camera-height":
+            scale = ScaleFrom("camera-height", float(value))
+        elif key == "distance":
+            a, b, metres = value.rsplit(",", 2) if value.count(",") >= 2 else (None, None, value)
+            if not a or not b:
+                raise ValueError("needs NAME_A,NAME_B,METRES")
+            scale = ScaleFrom("distance", float(metres), (a, b))
+        else:
+            raise ValueError(f"unknown kind {key!r} (camera-height or distance)")
+    except ValueError as error:
+        raise InputError(f"--scale-from {text!r}: {error}") from None
+    if not (math.isfinite(scale.value) and scale.value > 0):
+        raise InputError(f"--scale-from {text!r}: the length must be a positive number of metres")
+    return scale
+
+
+@dataclass
+class GtsamMapperOptions:
+    min_inliers: int = 15  # minimum support of a pair
+    cycle_max_error_deg: float = 3.0  # loop-rotation tolerance of a triangle
+    rotation_max_residual_deg: float = 5.0  # edges further from the averaged rotations are dropped
+    mfas: bool = True
+    pose_graph: bool = True  # robust Pose3 pose graph with track-derived edge lengths
+    init_max_error_deg: float = 3.0  # observation gate before the first bundle adjustment
+    max_error_px: float = 4.0  # final observation gate, ERP pixels at the equator
+    min_tri_angle_deg: float = 1.0
+    ba_rounds: int = 2  # rounds of BA + re-triangulation / filtering, then a final BA
+    ba_tracks_per_image: int = 300  # tracks per image in the BA rounds (the longest); the rest are re-triangulated
+    ba_final_tracks_per_image: int = 2000  # ... and in the final BA (accuracy: more observations per pose)
+    bundle: BundleOptions = field(default_factory=lambda: BundleOptions(sigma_deg=float("nan")))
+    min_observations: int = 15  # images with fewer used observations are not registered
+    scale_from: str | None = None
+
+
+class _Stages:
+    """Timings and counts per stage, with optional progress lines on stderr."""
+
+    def __init__(self, progress: bool):
+        self.progress, self.timings, self.counts = progress, {}, {}
+        self.rounds: list[dict] = []  # bundle-adjustment statistics
+        self._start = time.perf_counter()
+
+    def done(self, name: str, **counts) -> None:
+        now = time.perf_counter()
+        self.timings[name] = round(now - self._start, 4)
+        self._start = now
+        if counts:
+            self.counts[name] = counts
+        text = ", ".join(f"{k}={v}" for k, v in counts.items())
+        log.info("gtsam mapper: %s %.2fs %s", name, self.timings[name], text)
+        if self.progress:
+            print(f"gtsam mapper: {name} ({self.timings[name]:.2f} s) {text}", file=sys.stderr)
+
+    def stats(self) -> dict:
+        return {"timings_s": self.timings, "counts": self.counts}
+
+
+def _poses(rotations: dict[int, np.ndarray], centres: dict[int, np.ndarray]) -> Poses:
+    return {i: (rotations[i], -rotations[i] @ centres[i]) for i in centres}
+
+
+def _centres(poses: Poses) -> dict[int, np.ndarray]:
+    return {i: -R.T @ t for i, (R, t) in poses.items()}
+
+
+def edge_lengths(graph: ViewGraph, tracks: Tracks, poses: Poses, min_points: int = 10) -> dict[tuple[int, int], float]:
+    """Per baseline edge, its length as fixed by the triangulated tracks the pair shares: the median over the
+    shared points of (depth along image i's ray in the global model) / (depth of the unit-baseline two-view
+    midpoint)."""
+    valid = tracks.valid_tracks()
+    track_of = {i: np.full(len(kps), -1, np.int64) for i, kps in graph.keypoints.items()}
+    used = np.flatnonzero(tracks.used())
+    for i in np.unique(tracks.image[used]):
+        sel = used[tracks.image[used] == i]
+        track_of[int(i)][tracks.keypoint[sel]] = tracks.track[sel]
+    centres = _centres(poses)
+    out = {}
+    for (i, j), edge in graph.edges.items():
+        if not edge.has_baseline or i not in poses or j not in poses:
+            continue
+        kp_i, kp_j = edge.matches[:, 0].astype(np.int64), edge.matches[:, 1].astype(np.int64)
+        t_i, t_j = track_of[i][kp_i], track_of[j][kp_j]
+        shared = (t_i >= 0) & (t_i == t_j)
+        shared[shared] &= valid[t_i[shared]]
+        if shared.sum() < min_points:
+            continue
+        b_i = sphere.pixel_to_bearing(graph.keypoints[i][kp_i[shared]], *graph.sizes[i])
+        b_j = sphere.pixel_to_bearing(graph.keypoints[j][kp_j[shared]], *graph.sizes[j])
+        _, depth_two_view, _ = triangulate_midpoint(b_i, b_j, edge.rotation, edge.translation)
+        depth_global = np.linalg.norm(tracks.points[t_i[shared]] - centres[i], axis=1)
+        ok = depth_two_view > 1e-6
+        if ok.sum() >= min_points:
+            out[(i, j)] = float(np.median(depth_global[ok] / depth_two_view[ok]))
+    return out
+
+
+def _down_axis(poses: Poses) -> np.ndarray:
+    """Gravity estimate in the world frame: the mean of the cameras' +y (down) axes."""
+    down = np.mean([R.T @ np.array([0.0, 1.0, 0.0]) for R, _ in poses.values()], axis=0)
+    return down / np.linalg.norm(down)
+
+
+def estimate_camera_height(poses: Poses, points: np.ndarray) -> float | None:
+    """Median camera height above the floor (model units), or None without a floor.
+
+    Candidates: the densest slab (2 % of the camera-to-point spread thick) of the points below every camera
+    along the gravity estimate of :func:`_down_axis`; the floor is the least-squares plane of that slab, refitted
+    twice on the points near it (so a tilt of the gravity estimate does not bias the height).
+    """
+    down = _down_axis(poses)
+    centres = np.array([-R.T @ t for R, t in poses.values()])
+    cams = centres @ down
+    pts = points[np.isfinite(points).all(axis=1)]
+    s = pts @ down
+    low = s > np.max(cams)
+    below, s = pts[low], s[low]
+    if len(below) < 20:
+        return None
+    width = 0.02 * (np.percentile(s, 95) - np.median(cams))
+    hist, edges = np.histogram(s, bins=np.arange(np.min(s), np.max(s) + 2 * width, width))
+    k = int(np.argmax(hist))
+    slab = below[(s >= edges[k] - width) & (s <= edges[k + 1] + width)]
+    for _ in range(3):
+        if len(slab) < 10:
+            return None
+        centroid = slab.mean(axis=0)
+        normal = np.linalg.svd(slab - centroid)[2][-1]
+        normal = normal if normal @ down > 0 else -normal
+        near = np.abs((below - centroid) @ normal) < width
+        slab = below[near]
+    return float(np.median((centroid - centres) @ normal))
+
+
+def _scale_factor(scale: ScaleFrom, graph: ViewGraph, poses: Poses, points: np.ndarray, stats: dict) -> float:
+    centres = _centres(poses)
+    if scale.kind == "distance":
+        ids = {name: i for i, name in graph.names.items()}
+        a, b = (ids.get(n) for n in scale.names)
+        if a not in centres or b not in centres:
+            raise InputError(f"--scale-from distance: images {scale.names} are not both registered")
+        return scale.value / float(np.linalg.norm(centres[a] - centres[b]))
+    if scale.kind == "camera-height":
+        height = estimate_camera_height(poses, points)
+        if height is not None and height > 0:
+            stats["camera_height_model_units"] = height
+            return scale.value / height
+        log.warning("no floor found below the cameras: the scale falls back to a median baseline of 1")
+    baselines = [np.linalg.norm(centres[i] - centres[j]) for i, j in graph.edges if i in centres and j in centres]
+    target = scale.value if scale.kind == "baseline" else 1.0
+    return target / float(np.median(baselines))
+
+
+def _apply_gauge(poses: Poses, points: np.ndarray, first: int, scale: float) -> tuple[Poses, np.ndarray]:
+    """World = the first camera's frame, lengths times ``scale``."""
+    R0, t0 = poses[first]
+    c0 = -R0.T @ t0
+    new_poses = {}
+    for i, (R, t) in poses.items():
+        c = -R.T @ t
+        R_new = R @ R0.T
+        new_poses[i] = (R_new, -R_new @ (scale * (R0 @ (c - c0))))
+    return new_poses, scale * (points - c0) @ R0.T
+
+
+def _register_pure_rotations(graph: ViewGraph, centres: dict[int, np.ndarray], rotations: dict[int, np.ndarray]) -> None:
+    """Nodes joined to the model only by pure-rotation edges share their neighbour's centre."""
+    changed = True
+    while changed:
+        changed = False
+        for (i, j), edge in graph.edges.items():
+            if edge.has_baseline:
+                continue
+            for a, b in ((i, j), (j, i)):
+                if a in centres and b not in centres and b in rotations:
+                    centres[b] = centres[a].copy()
+                    changed = True
+
+
+def build_reconstruction(database_path: str | os.PathLike, poses: Poses, tracks: Tracks,
+                         image_dir: str | os.PathLike | None = None) -> pycolmap.Reconstruction:
+    """A pycolmap model with the database's cameras (EQUIRECTANGULAR) and image ids, every keypoint as a
+    point2D, the posed images, and the valid tracks as points3D (coloured from ``image_dir`` if given)."""
+    rec = pycolmap.Reconstruction()
+    with ErpDatabase(database_path) as db:
+        cameras = {int(c.camera_id): c for c in db.db.read_all_cameras()}
+        images = {int(im.image_id): im for im in db.db.read_all_images()}
+        used_cameras = {int(images[i].camera_id) for i in poses}
+        for camera_id in sorted(used_cameras):
+            rec.add_camera_with_trivial_rig(cameras[camera_id])
+        for i in sorted(poses):
+            R, t = poses[i]
+            image = pycolmap.Image(name=images[i].name, keypoints=db.keypoints(i).astype(np.float64),
+                                   camera_id=images[i].camera_id, image_id=i)
+            rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(pycolmap.Rotation3d(R), t))
+    used = tracks.used()
+    order = np.flatnonzero(used)
+    starts = np.searchsorted(tracks.track[order], np.arange(tracks.num_tracks + 1))
+    for p in np.flatnonzero(tracks.valid_tracks()):
+        obs = order[starts[p]:starts[p + 1]]
+        elements = [pycolmap.TrackElement(int(tracks.image[k]), int(tracks.keypoint[k])) for k in obs]
+        rec.add_point3D(tracks.points[p], pycolmap.Track(elements), np.zeros(3, np.uint8))
+    if image_dir is not None and Path(image_dir).is_dir():
+        rec.extract_colors_for_all_images(str(image_dir))
+    rec.update_point_3d_errors()
+    return rec
+
+
+def _drop_weak_images(tracks: Tracks, poses: Poses, minimum: int) -> Poses:
+    counts = np.bincount(tracks.image[tracks.used()], minlength=max(poses) + 1 if poses else 1)
+    keep = {i: p for i, p in poses.items() if counts[i] >= minimum}
+    tracks.active &= np.isin(tracks.image, list(keep))
+    return keep
+
+
+def _global_poses(database_path: Path, options: GtsamMapperOptions, stages: _Stages) -> tuple[ViewGraph, Poses]:
+    """View graph, rotation averaging and translation recovery: initial poses of the largest consistent component."""
+    graph = load_view_graph(database_path, options.min_inliers)
+    loaded = len(graph.edges)
+    removed = prune_by_cycles(graph, options.cycle_max_error_deg)
+    keep_nodes(graph, largest_component(graph))
+    stages.done("view_graph", images=len(graph.names), pairs=loaded, cycle_outliers=len(removed),
+                edges=len(graph.edges), component=len(graph.nodes()))
+    if len(graph.nodes()) < 2:
+        return graph, {}
+
+    rotations, rot_stats = rot.average_rotations(graph, options.rotation_max_residual_deg)
+    stages.done("rotations", **rot_stats)
+
+    centres, tr_stats = trans.recover_positions(graph, rotations, mfas=options.mfas)
+    _register_pure_rotations(graph, centres, rotations)
+    keep_nodes(graph, set(centres))
+    keep_nodes(graph, largest_component(graph))
+    poses = _poses(rotations, {i: c for i, c in centres.items() if i in graph.nodes()})
+    stages.done("translations", **tr_stats, positioned=len(poses))
+    return graph, poses
+
+
+def _refine(graph: ViewGraph, poses: Poses, options: GtsamMapperOptions, stages: _Stages) -> tuple[Tracks, Poses]:
+    """Tracks, the track-scaled pose graph, and bundle adjustment rounds with re-triangulation, completion and
+    outlier gates shrinking from ``init_max_error_deg`` to ``max_error_px``."""
+    tracks, track_stats = build_tracks(graph, set(poses))
+    triangulate(tracks, poses, refine=False)
+    loose = options.init_max_error_deg * 3
+    filter_stats = filter_tracks(tracks, poses, loose, options.min_tri_angle_deg, complete=False)
+    stages.done("tracks", **track_stats, points=filter_stats["points"])
+
+    if options.pose_graph:
+        lengths = edge_lengths(graph, tracks, poses)
+        if lengths:
+            rotations, centres = trans.pose_graph(graph, {i: p[0] for i, p in poses.items()}, _centres(poses), lengths)
+            poses = _poses(rotations, centres)
+        filter_tracks(tracks, poses, loose, options.min_tri_angle_deg, complete=False, retriangulate=True)
+        stages.done("pose_graph", edges_with_length=len(lengths))
+
+    pixel_deg = 360.0 / max(w for w, _ in graph.sizes.values())
+    bundle = options.bundle
+    if not math.isfinite(bundle.sigma_deg):
+        bundle = BundleOptions(**{**bundle.__dict__, "sigma_deg": pixel_deg})
+    gates = np.geomspace(options.init_max_error_deg, options.max_error_px * pixel_deg, max(options.ba_rounds, 1))
+    filter_tracks(tracks, poses, gates[0], options.min_tri_angle_deg)
+    rounds = []
+    for gate in [*gates, None]:  # the last round only adjusts, on more tracks
+        per_image = options.ba_tracks_per_image if gate is not None else options.ba_final_tracks_per_image
+        selection = select_tracks(tracks, per_image)
+        poses, stats = bundle_adjust(tracks, poses, min(poses), bundle, selection)
+        if gate is not None:
+            stats.update(filter_tracks(tracks, poses, float(gate), options.min_tri_angle_deg, retriangulate=~selection))
+            poses = _drop_weak_images(tracks, poses, options.min_observations)
+            if len(poses) < 2:
+                return tracks, {}
+        rounds.append(stats)
+    filter_tracks(tracks, poses, float(gates[-1]), options.min_tri_angle_deg, complete=False,
+                  retriangulate=~selection, refine=True)
+    stages.done("bundle_adjustment", rounds=len(rounds), points=int(tracks.valid_tracks().sum()),
+                observations=int(tracks.used().sum()), registered=len(poses))
+    stages.rounds = rounds
+    return tracks, poses
+
+
+def run_gtsam_mapper(database_path: str | os.PathLike, image_dir: str | os.PathLike | None,
+                     options: GtsamMapperOptions | None = None,
+                     progress: bool = True) -> tuple[pycolmap.Reconstruction | None, dict]:
+    """Map a verified ERP database; returns (model or None, stats).
+
+    ``stats``: ``timings_s`` (seconds per stage: view_graph, rotations, translations, tracks, pose_graph,
+    bundle_adjustment, output), ``counts`` (per stage), ``registered``, ``images``, ``points3D``, ``scale``,
+    ``bundle_rounds`` (LM statistics) and ``mean_angular_error_deg``. ``image_dir`` (optional) colours the points.
+    """
+    options = options or GtsamMapperOptions()
+    scale = parse_scale_from(options.scale_from)
+    database_path = Path(database_path)
+    if database_path.is_dir():
+        database_path = database_path / "database.db"
+    if not database_path.is_file():
+        raise InputError(f"no database at {database_path}")
+    stages = _Stages(progress)
+    graph, poses = _global_poses(database_path, options, stages)
+    if len(poses) >= 2:
+        tracks, poses = _refine(graph, poses, options, stages)
+    if len(poses) < 2:
+        return None, {**stages.stats(), "registered": 0, "images": len(graph.names)}
+
+    scale_stats: dict = {"kind": scale.kind, "value": scale.value}
+    factor = _scale_factor(scale, graph, poses, tracks.points, scale_stats)
+    poses, tracks.points = _apply_gauge(poses, tracks.points, min(poses), factor)
+    scale_stats["factor"] = factor
+    reconstruction = build_reconstruction(database_path, poses, tracks, image_dir)
+    stages.done("output", points3D=reconstruction.num_points3D(),
+                mean_reprojection_error_px=round(reconstruction.compute_mean_reprojection_error(), 4))
+    return reconstruction, {**stages.stats(), "registered": reconstruction.num_reg_images(), "images": len(graph.names),
+                            "points3D": reconstruction.num_points3D(), "scale": scale_stats,
+                            "bundle_rounds": stages.rounds, "mean_angular_error_deg": mean_angular_error_deg(reconstruction)}
+
+
+def mean_angular_error_deg(reconstruction: pycolmap.Reconstruction) -> float:
+    """Mean angle (degrees) between each observation's ray and the direction to its point3D."""
+    errors = []
+    for image in reconstruction.images.values():
+        if not image.has_pose:
+            continue
+        cam = reconstruction.cameras[image.camera_id]
+        pose = image.cam_from_world()
+        obs = [(p2.xy, reconstruction.points3D[p2.point3D_id].xyz) for p2 in image.points2D if p2.has_point3D()]
+        if not obs:
+            continue
+        uv = np.array([o[0] for o in obs])
+        xyz = np.array([o[1] for o in obs])
+        cam_pts = xyz @ np.asarray(pose.rotation.matrix()).T + np.asarray(pose.translation)
+        rays = sphere.pixel_to_bearing(uv, cam.width, cam.height)
+        errors.append(np.degrees(sphere.angle_between(rays, cam_pts)))
+    return float(np.mean(np.concatenate(errors))) if errors else float("nan")

@@ -1,0 +1,121 @@
+"""View graph pruning, rotation averaging, translation recovery and tracks of the gtsam mapper (no database)."""
+
+import numpy as np
+import pytest
+
+from edm_sfm.errors import InputError
+from edm_sfm.geometry import rotation_angle_deg, rotation_from_axis_angle
+from edm_sfm.sfm.gtsam_mapper import parse_scale_from
+from edm_sfm.sfm.rotations import average_rotations
+from edm_sfm.sfm.tracks import build_tracks
+from edm_sfm.sfm.translations import mfas_outliers, recover_positions, world_directions
+from edm_sfm.sfm.view_graph import Edge, ViewGraph, largest_component, prune_by_cycles
+
+
+def _random_poses(n, rng):
+    rotations = rotation_from_axis_angle(rng.normal(0, 1.0, (n, 3)))
+    centres = rng.uniform(-3, 3, (n, 3))
+    return list(rotations), list(centres)
+
+
+def _graph(rotations, centres, pairs, rng, noise_deg=0.2):
+    graph = ViewGraph(names={i: f"im{i}" for i in range(len(rotations))},
+                      sizes={i: (200, 100) for i in range(len(rotations))},
+                      keypoints={i: np.zeros((0, 2)) for i in range(len(rotations))})
+    for i, j in pairs:
+        R = rotations[j] @ rotations[i].T
+        R = rotation_from_axis_angle(rng.normal(0, np.radians(noise_deg), 3)) @ R
+        t = rotations[j] @ (centres[i] - centres[j])
+        graph.edges[(i, j)] = Edge(i, j, R, t / np.linalg.norm(t), np.zeros((50, 2), np.uint32))
+    return graph
+
+
+def _aligned_rotation_errors(estimated, truth):
+    """Errors after removing the global gauge (estimated_i = truth_i @ G)."""
+    ids = sorted(estimated)
+    gauge = truth[ids[0]].T @ estimated[ids[0]]
+    return [rotation_angle_deg(estimated[i], truth[i] @ gauge) for i in ids]
+
+
+@pytest.fixture
+def ring():
+    rng = np.random.default_rng(3)
+    rotations, centres = _random_poses(12, rng)
+    pairs = [(i, j) for i in range(12) for j in range(i + 1, 12) if j - i <= 3]
+    return rotations, centres, pairs, rng
+
+
+def test_cycle_pruning_removes_the_corrupted_edges(ring):
+    rotations, centres, pairs, rng = ring
+    graph = _graph(rotations, centres, pairs, rng)
+    bad = [(2, 4), (7, 9)]
+    for e in bad:
+        graph.edges[e].rotation = rotation_from_axis_angle(np.array([0.0, 1.2, 0.3])) @ graph.edges[e].rotation
+    removed = prune_by_cycles(graph, max_error_deg=3.0)
+    assert sorted(removed) == bad
+    assert len(graph.edges) == len(pairs) - 2
+
+
+def test_rotation_averaging_matches_truth_and_drops_outliers(ring):
+    rotations, centres, pairs, rng = ring
+    graph = _graph(rotations, centres, pairs, rng, noise_deg=0.3)
+    graph.edges[(3, 5)].rotation = rotation_from_axis_angle(np.array([0.5, 0.0, 0.0])) @ graph.edges[(3, 5)].rotation
+    estimated, stats = average_rotations(graph, max_residual_deg=5.0)
+    assert len(estimated) == 12
+    assert max(_aligned_rotation_errors(estimated, rotations)) < 1.0
+    assert stats["removed_rotation_outliers"] >= 1 and (3, 5) not in graph.edges
+
+
+def test_translation_recovery_and_mfas(ring):
+    rotations, centres, _, rng = ring
+    pairs = [(i, j) for i in range(12) for j in range(i + 1, 12)]  # dense: a flipped direction is detectable
+    graph = _graph(rotations, centres, pairs, rng, noise_deg=0.0)
+    # flip the longest baseline: MFAS sees it in every ordering (a short one can hide between neighbours)
+    flipped = max(pairs, key=lambda e: np.linalg.norm(centres[e[0]] - centres[e[1]]))
+    graph.edges[flipped].translation = -graph.edges[flipped].translation
+    truth = {i: rotations[i] for i in range(12)}
+    index = {i: i for i in range(12)}
+    assert flipped in mfas_outliers(world_directions(graph, truth), index)
+    positions, stats = recover_positions(graph, truth)
+    assert stats["mfas_outliers"] >= 1 and flipped not in graph.edges
+    est = np.array([positions[i] for i in range(12)])
+    ref = np.array(centres)
+    from edm_sfm.evaluation import position_errors
+
+    assert np.median(position_errors(est, ref)) < 0.05
+
+
+def test_largest_component():
+    graph = ViewGraph({}, {}, {})
+    for e in [(0, 1), (1, 2), (5, 6)]:
+        graph.edges[e] = Edge(*e, np.eye(3), np.array([1.0, 0, 0]), np.zeros((0, 2), np.uint32))
+    assert largest_component(graph) == {0, 1, 2}
+
+
+def test_tracks_union_find_drops_conflicts():
+    kps = {i: np.array([[10.0, 10.0], [50.0, 50.0], [90.0, 40.0]]) for i in range(3)}
+    graph = ViewGraph({i: str(i) for i in range(3)}, {i: (200, 100) for i in range(3)}, kps)
+    graph.edges[(0, 1)] = Edge(0, 1, np.eye(3), np.zeros(3), np.array([[0, 0], [1, 1]], np.uint32))
+    graph.edges[(1, 2)] = Edge(1, 2, np.eye(3), np.zeros(3), np.array([[0, 0], [1, 2]], np.uint32))
+    # keypoints 0 of every image form a track; 1@0-1@1-2@2 is a track; add 2@2 - 0@0? no: make a conflict
+    graph.edges[(0, 2)] = Edge(0, 2, np.eye(3), np.zeros(3), np.array([[2, 2]], np.uint32))
+    tracks, stats = build_tracks(graph)
+    # {0@0, 0@1, 0@2} is consistent; {1@0, 1@1, 2@2, 2@0} holds two keypoints of image 0 -> dropped
+    assert tracks.num_tracks == 1 and stats["conflicting_tracks_dropped"] == 1
+    assert sorted(tracks.image.tolist()) == [0, 1, 2] and set(tracks.keypoint.tolist()) == {0}
+    assert np.allclose(np.linalg.norm(tracks.bearing, axis=1), 1.0)
+
+
+@pytest.mark.parametrize("text", ["camera-height", "height=1.6", "camera-height=-1", "camera-height=abc",
+                                  "distance=a.jpg,2.0", "distance=a.jpg,b.jpg,0"])
+def test_parse_scale_from_rejects_bad_text(text):
+    with pytest.raises(InputError):
+        parse_scale_from(text)
+
+
+def test_parse_scale_from():
+    assert parse_scale_from(None).kind == "baseline"
+    s = parse_scale_from("camera-height=1.6")
+    assert (s.kind, s.value) == ("camera-height", 1.6)
+    s = parse_scale_from("distance=a,b.jpg,b.jpg,2.5")
+    assert (s.kind, s.names, s.value) == ("distance", ("a,b.jpg", "b.jpg"), 2.5)
