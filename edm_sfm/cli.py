@@ -51,22 +51,81 @@ def _add_reconstruct(sub: argparse._SubParsersAction) -> None:
                    help="merge match locations within cells of this size into one keypoint (default %(default)s)")
     p.add_argument("--max-error", type=float, default=defaults.max_error_px, metavar="PX",
                    help="two-view inlier threshold in pixels at matching resolution (default %(default)s)")
+    p.add_argument("--scale-from", default=None, metavar="SPEC",
+                   help="with --mapper gtsam: metric scale from camera-height=1.6 (metres above the floor) or "
+                   "distance=NAME_A,NAME_B,METRES (default: median neighbour baseline = 1)")
+    _add_weights(p)
+    p.add_argument("--dense", action="store_true", help="then run `edm-sfm dense OUT` (EDM depth maps, cloud, mesh)")
     p.set_defaults(func=_cmd_reconstruct)
 
 
+def _add_weights(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--weights", type=Path, default=None, metavar="FILE",
+                   help="EDM weights: a safetensors file from `edm-sfm train`, or the authors' TorchScript "
+                   "model.pt (default: the shipped weights)")
+
+
+def _matcher_options(args: argparse.Namespace) -> dict:
+    return {"weights": args.weights} if args.weights is not None else {}
+
+
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
+    from .dense.pipeline import DenseOptions
     from .sfm.pipeline import ReconstructOptions, reconstruct
 
     options = ReconstructOptions(
         matcher=args.matcher, mapper=args.mapper, max_size=args.max_size, mask_dir=args.masks,
         mask_nadir=args.mask_nadir, pairs=args.pairs, window=args.window, cell_size=args.cell_size,
-        max_error_px=args.max_error,
+        max_error_px=args.max_error, scale_from=args.scale_from, matcher_options=_matcher_options(args) if args.matcher == "edm" else {},
     )
     report = reconstruct(args.images, args.out, options, progress=not args.quiet)
     if not args.quiet:
         print(f"registered {report['registered']}/{report['images']} panoramas, {report['points3D']} points "
               f"-> {args.out}/sparse/0, {args.out}/points.ply, {args.out}/report.json")
+    if args.dense and report["registered"]:
+        _run_dense(args.out, args.images, args, DenseOptions())
     return 0 if report["registered"] else 1
+
+
+def _add_dense(sub: argparse._SubParsersAction) -> None:
+    from .dense.pipeline import DenseOptions
+
+    defaults = DenseOptions()
+    p = sub.add_parser("dense", parents=[_common()], help="EDM depth maps, dense coloured cloud and mesh of a model",
+                       description="For every registered panorama of OUT/sparse/0, match its most covisible "
+                       "partners densely with EDM, triangulate every pixel on rays, fuse the depths where at least "
+                       "two pairs agree, and write OUT/dense/{depth/,points.ply,mesh.ply,report.json}. Panoramas "
+                       "whose depth map exists are skipped (resume).")
+    p.add_argument("out", type=Path, help="a folder written by `edm-sfm reconstruct`")
+    p.add_argument("--images", dest="images_dir", type=Path, default=None,
+                   help="the panoramas (default: the folder recorded in OUT/report.json)")
+    p.add_argument("--partners", type=int, default=defaults.partners, help="pairs per panorama (default %(default)s)")
+    p.add_argument("--width", type=int, default=defaults.width, help="depth-map width (default %(default)s)")
+    _add_weights(p)
+    p.set_defaults(func=_cmd_dense)
+
+
+def _cmd_dense(args: argparse.Namespace) -> int:
+    from .dense.pipeline import DenseOptions
+
+    images = args.images_dir
+    if images is None:
+        report_path = args.out / "report.json"
+        images = json.loads(report_path.read_text()).get("images_dir") if report_path.exists() else None
+        if images is None:
+            raise InputError(f"{args.out}: no images folder recorded in report.json; pass --images DIR")
+    _run_dense(args.out, Path(images), args, DenseOptions(partners=args.partners, width=args.width))
+    return 0
+
+
+def _run_dense(out: Path, images: Path, args: argparse.Namespace, options) -> None:
+    from .dense.pipeline import dense_reconstruct
+    from .matching import load_matcher
+
+    matcher = load_matcher("edm", sample="dense", **_matcher_options(args))
+    report = dense_reconstruct(out, images, matcher, options, progress=not args.quiet)
+    if not args.quiet:
+        print(f"{report['points']} points, {report['mesh_triangles']} triangles -> {out}/dense/")
 
 
 def _add_match(sub: argparse._SubParsersAction) -> None:
@@ -80,6 +139,7 @@ def _add_match(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="picture to write (PNG or JPEG)")
     p.add_argument("--matcher", choices=MATCHERS, default="sift")
     p.add_argument("--max-size", type=int, default=None, metavar="PX", help="match at most this width")
+    _add_weights(p)
     p.set_defaults(func=_cmd_match)
 
 
@@ -90,7 +150,7 @@ def _cmd_match(args: argparse.Namespace) -> int:
     from .viz import draw_matches, write_rgb
 
     rgb_a, rgb_b = read_rgb(args.a, args.max_size), read_rgb(args.b, args.max_size)
-    matches = load_matcher(args.matcher).match(rgb_a, rgb_b)
+    matches = load_matcher(args.matcher, **(_matcher_options(args) if args.matcher == "edm" else {})).match(rgb_a, rgb_b)
     pose = relative_pose(matches.bearings_a, matches.bearings_b, max_error_deg=2.0 * 360.0 / rgb_a.shape[1])
     write_rgb(args.out, draw_matches(rgb_a, rgb_b, matches, pose.inliers))
     if not args.quiet:
@@ -99,12 +159,15 @@ def _cmd_match(args: argparse.Namespace) -> int:
 
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:
+    from .matching import MATCHERS
+    from .sfm.pipeline import MAPPERS
+
     p = sub.add_parser("demo", parents=[_common()], help="reconstruct the bundled synthetic sample and print its accuracy",
                        description="Render the bundled synthetic indoor sample (deterministic, cached), reconstruct "
                        "it and compare the poses with the ground truth after a similarity alignment.")
     p.add_argument("--out", type=Path, default=Path("edm-sfm-demo"), help="output folder (default %(default)s)")
-    p.add_argument("--matcher", default="sift", help="matcher (default %(default)s)")
-    p.add_argument("--mapper", default="colmap-incremental", help="mapper (default %(default)s)")
+    p.add_argument("--matcher", choices=MATCHERS, default="sift", help="matcher (default %(default)s)")
+    p.add_argument("--mapper", choices=MAPPERS, default="colmap-incremental", help="mapper (default %(default)s)")
     p.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
     p.set_defaults(func=_cmd_demo)
 
@@ -136,9 +199,26 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"edm-sfm {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for add in (_add_reconstruct, _add_match, _add_demo):
+    for add in (_add_reconstruct, _add_match, _add_demo, _add_dense):
         add(sub)
+    from .data.cli import register as register_data
+    from .train.cli import register as register_train
+
+    register_data(sub)
+    register_train(sub)
+    _add_bench(sub)
     return parser
+
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    from .bench.sfm import register as register_sfm
+    from .bench.two_view import register as register_two_view
+
+    bench = sub.add_parser("bench", help="benchmarks that print numbers: two-view pose AUC, mappers",
+                           description="Benchmarks on datasets with ground truth; each prints a table (or JSON).")
+    benches = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK", required=True)
+    register_two_view(benches)
+    register_sfm(benches)
 
 
 def _quiet_colmap(verbose: bool) -> None:

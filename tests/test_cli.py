@@ -57,11 +57,12 @@ def test_rerun_resumes_without_matching_again(sample, reconstruction):
     assert report["registered"] == 10
 
 
-def test_global_mapper_on_the_same_database(sample, reconstruction, tmp_path):
-    out = tmp_path / "global"
+@pytest.mark.parametrize("mapper", ["colmap-global", "gtsam"])
+def test_other_mappers_on_the_same_database(sample, reconstruction, tmp_path, mapper):
+    out = tmp_path / mapper
     out.mkdir()
     (out / "database.db").write_bytes((reconstruction / "database.db").read_bytes())
-    edm_sfm("reconstruct", sample["out_dir"] / "images", out, "--mapper", "colmap-global", "-q", check_rc=0)
+    edm_sfm("reconstruct", sample["out_dir"] / "images", out, "--mapper", mapper, "-q", check_rc=0)
     metrics = evaluate_poses(estimated_poses(out / "sparse" / "0"), sample["poses"])
     assert all(v is not None for v in metrics["per_image"].values())
     assert metrics["median_position_error"] < 0.02 * sample["scene_extent"]
@@ -79,6 +80,13 @@ def test_help_teaches():
     for command in ("reconstruct", "match", "demo"):
         assert "usage: edm-sfm " + command in edm_sfm(command, "--help", check_rc=0).stdout
     assert "examples:" in edm_sfm("--help", check_rc=0).stdout
+
+
+def test_bad_option_exits_2_before_work(sample, tmp_path):
+    result = edm_sfm("reconstruct", sample["out_dir"] / "images", tmp_path / "out", "--mapper", "gtsam",
+                     "--scale-from", "camera-height=tall", check_rc=2)
+    assert result.stderr.startswith("edm-sfm: error: ") and "Traceback" not in result.stderr
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("bad", ["empty", "not_2_to_1", "corrupt_jpeg", "not_an_image", "missing"])
