@@ -211,6 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
+    from .bench.dense import register as register_dense
     from .bench.sfm import register as register_sfm
     from .bench.two_view import register as register_two_view
 
@@ -219,6 +220,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     benches = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK", required=True)
     register_two_view(benches)
     register_sfm(benches)
+    register_dense(benches)
 
 
 def _quiet_colmap(verbose: bool) -> None:

@@ -1,0 +1,125 @@
+"""Dense-mapping benchmark on the bundled synthetic sample (true mesh, depth and poses known).
+
+``edm-sfm bench dense [--weights W] [--json]``: reconstruct the sample with SIFT (COLMAP incremental), run
+``dense`` with EDM on that model, align the model to the truth by a Sim(3) of the camera centres, then
+measure against the true mesh: accuracy (distance of points to the surface: median and 90th
+percentile), completeness (fraction of surface samples within 5 cm of a point), per-panorama depth
+AbsRel against the rendered depth, points per minute — for the dense cloud and for the sparse SIFT
+points. With ``--json`` the last line is one JSON object (``completeness``, ``accuracy_median_m``,
+``points``, ...).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import open3d as o3d
+import pycolmap
+
+from ..colmap.mapping import points_arrays
+from ..data.synthetic import make_sample
+from ..evaluation import align_sim3, apply_sim3, camera_center
+
+COMPLETENESS_RADIUS_M = 0.05
+
+
+def surface_metrics(points: np.ndarray, mesh_path: Path, samples: int = 200_000) -> dict:
+    """Accuracy of ``points`` (N, 3, true frame) against a mesh and the completeness of the mesh."""
+    mesh = o3d.io.read_triangle_mesh(str(mesh_path))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    distance = scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy() if len(points) else []
+    surface = mesh.sample_points_uniformly(samples)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+    gap = np.asarray(surface.compute_point_cloud_distance(cloud)) if len(points) else np.full(samples, np.inf)
+    return {
+        "points": int(len(points)),
+        "accuracy_median_m": float(np.median(distance)) if len(points) else float("nan"),
+        "accuracy_p90_m": float(np.quantile(distance, 0.9)) if len(points) else float("nan"),
+        "completeness": float(np.mean(gap < COMPLETENESS_RADIUS_M)),
+    }
+
+
+def depth_absrel(depth_dir: Path, truth_dir: Path, scale: float) -> float:
+    """Median over panoramas of the mean |d - d_gt| / d_gt on pixels with both depths (model depth x scale)."""
+    values = []
+    for path in sorted(depth_dir.glob("*.npy")):
+        if path.name.endswith(".confidence.npy"):
+            continue
+        ours = np.load(path) * scale
+        truth = np.load(truth_dir / path.name)
+        truth = cv2.resize(truth, (ours.shape[1], ours.shape[0]), interpolation=cv2.INTER_NEAREST)
+        both = (ours > 0) & (truth > 0)
+        if both.any():
+            values.append(float(np.mean(np.abs(ours[both] - truth[both]) / truth[both])))
+    return float(np.median(values)) if values else float("nan")
+
+
+def run_dense_bench(work: Path, weights: Path | None, progress: bool = False) -> dict:
+    """Sample -> SIFT reconstruction -> EDM dense -> metrics for the dense and the sparse points."""
+    from ..dense.pipeline import DenseOptions, dense_reconstruct
+    from ..matching import load_matcher
+    from ..sfm.pipeline import reconstruct
+
+    sample = make_sample(work / "sample")
+    out = work / "reconstruction"
+    reconstruct(sample["out_dir"] / "images", out, progress=progress)
+    model = pycolmap.Reconstruction(str(out / "sparse" / "0"))
+    names = [image.name for image in model.images.values() if image.has_pose]
+    estimated = np.array([camera_center(*_pose(model, n)) for n in names])
+    truth = np.array([camera_center(*sample["poses"][n]) for n in names])
+    scale, rotation, translation = align_sim3(estimated, truth)
+
+    options = {"weights": weights} if weights else {}
+    dense = dense_reconstruct(out, sample["out_dir"] / "images", load_matcher("edm", sample="dense", **options),
+                              DenseOptions(), progress=progress)
+    cloud = o3d.io.read_point_cloud(str(out / "dense" / "points.ply"))
+    dense_points = apply_sim3(np.asarray(cloud.points), scale, rotation, translation)
+    sparse_points = apply_sim3(points_arrays(model)[0], scale, rotation, translation)
+    return {
+        **surface_metrics(dense_points, sample["out_dir"] / "scene.ply"),
+        "depth_absrel": depth_absrel(out / "dense" / "depth", sample["out_dir"] / "depth", scale),
+        "points_per_minute": dense["points_per_minute"],
+        "dense_seconds": sum(dense["timings_s"].values()),
+        "sparse": surface_metrics(sparse_points, sample["out_dir"] / "scene.ply"),
+    }
+
+
+def _pose(model: pycolmap.Reconstruction, name: str) -> tuple[np.ndarray, np.ndarray]:
+    pose = model.find_image_with_name(name).cam_from_world()
+    return pose.rotation.matrix(), np.asarray(pose.translation)
+
+
+def format_table(result: dict) -> str:
+    rows = [("dense (EDM)", result), ("sparse (SIFT + COLMAP)", result["sparse"])]
+    lines = [f"{'points':<24} {'count':>9} {'acc. median':>12} {'acc. p90':>10} {'completeness @5cm':>18}"]
+    for label, r in rows:
+        lines.append(f"{label:<24} {r['points']:>9} {r['accuracy_median_m']:>11.4f}m {r['accuracy_p90_m']:>9.4f}m "
+                     f"{r['completeness']:>18.3f}")
+    lines.append(f"depth AbsRel {result['depth_absrel']:.4f} | {result['points_per_minute']:.0f} points per minute")
+    return "\n".join(lines)
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add ``dense`` to a ``bench`` command's subparsers."""
+    from ..cli import _common
+
+    p = subparsers.add_parser("dense", parents=[_common()], help="dense cloud accuracy / completeness on the sample",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("--work", type=Path, default=Path("edm-sfm-bench-dense"), help="working folder (default %(default)s)")
+    p.add_argument("--weights", type=Path, default=None, help="EDM weights (default: the shipped ones)")
+    p.add_argument("--json", action="store_true", help="end with one JSON line")
+    p.set_defaults(func=_cmd_dense)
+    return p
+
+
+def _cmd_dense(args: argparse.Namespace) -> int:
+    result = run_dense_bench(args.work, args.weights, progress=not args.quiet)
+    print(format_table(result))
+    if args.json:
+        print(json.dumps(result))
+    return 0
