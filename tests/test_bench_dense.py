@@ -1,0 +1,31 @@
+"""The dense benchmark's measures on a mesh whose answer is known."""
+
+import numpy as np
+import open3d as o3d
+
+from edm_sfm.bench.dense import depth_absrel, surface_metrics
+
+
+def test_surface_metrics_on_a_cube(tmp_path):
+    mesh = o3d.geometry.TriangleMesh.create_box(1.0, 1.0, 1.0)
+    o3d.io.write_triangle_mesh(str(tmp_path / "box.ply"), mesh)
+    on_surface = np.asarray(mesh.sample_points_uniformly(50_000).points)
+    exact = surface_metrics(on_surface, tmp_path / "box.ply", samples=20_000)
+    assert exact["accuracy_median_m"] < 1e-5 and exact["completeness"] > 0.99
+    half = on_surface[on_surface[:, 2] < 0.5]  # only part of the cube is covered
+    partial = surface_metrics(half, tmp_path / "box.ply", samples=20_000)
+    assert 0.3 < partial["completeness"] < 0.7
+    lifted = surface_metrics(np.array([[0.5, 0.5, 1.02]]), tmp_path / "box.ply", samples=1000)
+    assert abs(lifted["accuracy_median_m"] - 0.02) < 1e-5 and lifted["points"] == 1
+
+
+def test_depth_absrel_scales_model_depth(tmp_path):
+    ours, truth = tmp_path / "ours", tmp_path / "truth"
+    ours.mkdir(), truth.mkdir()
+    gt = np.full((64, 128), 2.0, np.float32)
+    np.save(truth / "p.npy", gt)
+    model = np.full((32, 64), 2.0 * 1.1 / 2.0, np.float32)  # model units: half the metres, 10 % too far
+    model[:, :8] = 0  # unknown pixels are ignored
+    np.save(ours / "p.npy", model)
+    np.save(ours / "p.confidence.npy", np.ones_like(model))
+    assert abs(depth_absrel(ours, truth, scale=2.0) - 0.1) < 1e-6
