@@ -26,6 +26,6 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 
 
 def write_json(path: str | Path, data: object) -> None:
-    """Write JSON atomically (indented, UTF-8)."""
+    """Write JSON atomically (indented, UTF-8; paths and other non-JSON values as strings)."""
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+        tmp.write_text(json.dumps(data, indent=2, default=str) + "\n", encoding="utf-8")

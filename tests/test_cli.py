@@ -110,3 +110,28 @@ def test_bad_input_exits_2_with_one_line(tmp_path, bad):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("edm-sfm: error: ")
     assert not (tmp_path / "out" / "database.db").exists()
+
+
+def test_reconstruct_with_edm_weights_writes_dense_matches(sample, tmp_path):
+    """--matcher edm --weights FILE runs the whole path (dense matches -> quantised keypoints -> database);
+    untrained weights match nothing useful, so this checks the plumbing, not accuracy."""
+    from dataclasses import replace
+
+    import torch
+
+    from edm_sfm.matching.edm.model import CONFIGS, EDM, save_weights
+
+    torch.manual_seed(0)
+    weights = tmp_path / "untrained.safetensors"
+    model = EDM(CONFIGS["small"])
+    model.config = replace(model.config, size=(128, 64))
+    save_weights(model, weights)
+    images = tmp_path / "images"
+    images.mkdir()
+    for path in sample["images"][:3]:
+        (images / path.name).write_bytes(path.read_bytes())
+    out = tmp_path / "out"
+    result = edm_sfm("reconstruct", images, out, "--matcher", "edm", "--weights", weights, "-q")
+    assert result.returncode in (0, 1) and "Traceback" not in result.stderr, result.stderr[-2000:]
+    report = json.loads((out / "report.json").read_text())
+    assert report["pairs"]["matched"] == 3 and report["options"]["matcher"] == "edm"

@@ -202,7 +202,7 @@ def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions
         "pairs": pair_counts,
         "timings_s": {k: round(v, 3) for k, v in timings.items()},
         "mapper": mapper_stats,
-        "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
+        "options": asdict(options),
     }
     write_json(out / "report.json", report)
     if reconstruction is None:
