@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
+from .colmap import registered_poses
 from .data.synthetic import make_sample
 from .evaluation import evaluate_poses
 from .sfm.pipeline import ReconstructOptions, reconstruct
@@ -16,13 +17,7 @@ def estimated_poses(model_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]
     """name -> (R, t) cam_from_world of every registered image of a COLMAP model folder."""
     if not (model_dir / "images.bin").exists():
         return {}
-    reconstruction = pycolmap.Reconstruction(str(model_dir))
-    poses = {}
-    for image in reconstruction.images.values():
-        if image.has_pose:
-            pose = image.cam_from_world()
-            poses[image.name] = (pose.rotation.matrix(), np.asarray(pose.translation))
-    return poses
+    return registered_poses(pycolmap.Reconstruction(str(model_dir)))
 
 
 def run_demo(out: str | Path, matcher: str = "sift", mapper: str = "colmap-incremental", progress: bool = True) -> dict:

@@ -10,7 +10,8 @@ import pytest
 from edm_sfm import sphere
 from edm_sfm.data.synthetic import make_sample, render_erp, sample_scene, sample_trajectory
 from edm_sfm.dense import depth_from_warp, fuse_depths
-from edm_sfm.dense.pipeline import DenseOptions, dense_reconstruct, relative
+from edm_sfm.data.correspondence import relative_pose as relative
+from edm_sfm.dense.pipeline import DenseOptions, dense_reconstruct
 
 W, H = 256, 128
 

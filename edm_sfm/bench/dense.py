@@ -20,7 +20,7 @@ import numpy as np
 import open3d as o3d
 import pycolmap
 
-from ..colmap.mapping import points_arrays
+from ..colmap.mapping import points_arrays, registered_poses
 from ..data.synthetic import make_sample
 from ..evaluation import align_sim3, apply_sim3, camera_center
 
@@ -69,8 +69,9 @@ def run_dense_bench(work: Path, weights: Path | None, progress: bool = False) ->
     out = work / "reconstruction"
     reconstruct(sample["out_dir"] / "images", out, progress=progress)
     model = pycolmap.Reconstruction(str(out / "sparse" / "0"))
-    names = [image.name for image in model.images.values() if image.has_pose]
-    estimated = np.array([camera_center(*_pose(model, n)) for n in names])
+    poses = registered_poses(model)
+    names = sorted(poses)
+    estimated = np.array([camera_center(*poses[n]) for n in names])
     truth = np.array([camera_center(*sample["poses"][n]) for n in names])
     scale, rotation, translation = align_sim3(estimated, truth)
 
@@ -87,11 +88,6 @@ def run_dense_bench(work: Path, weights: Path | None, progress: bool = False) ->
         "dense_seconds": sum(dense["timings_s"].values()),
         "sparse": surface_metrics(sparse_points, sample["out_dir"] / "scene.ply"),
     }
-
-
-def _pose(model: pycolmap.Reconstruction, name: str) -> tuple[np.ndarray, np.ndarray]:
-    pose = model.find_image_with_name(name).cam_from_world()
-    return pose.rotation.matrix(), np.asarray(pose.translation)
 
 
 def format_table(result: dict) -> str:

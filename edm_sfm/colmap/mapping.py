@@ -30,6 +30,8 @@ from typing import Any
 import numpy as np
 import pycolmap
 
+from ..fileio import atomic_path
+
 log = logging.getLogger(__name__)
 
 MAPPERS = ("incremental", "global")
@@ -135,6 +137,16 @@ def run_mapper(
     return model
 
 
+def registered_poses(reconstruction: pycolmap.Reconstruction) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Image name -> (R, t) cam_from_world of every registered image."""
+    poses = {}
+    for image in reconstruction.images.values():
+        if image.has_pose:
+            pose = image.cam_from_world()
+            poses[image.name] = (pose.rotation.matrix(), np.asarray(pose.translation, dtype=np.float64))
+    return poses
+
+
 def camera_centers(reconstruction: pycolmap.Reconstruction) -> dict[str, np.ndarray]:
     """Image name -> camera centre (world) of every registered image."""
     return {
@@ -192,17 +204,8 @@ def write_ply(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray | None =
         "property float x\nproperty float y\nproperty float z\n"
         "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
     )
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(header.encode("ascii"))
-            f.write(vertex.tobytes())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(header.encode("ascii") + vertex.tobytes())
     return path
 
 

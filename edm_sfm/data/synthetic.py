@@ -35,6 +35,7 @@ import numpy as np
 from edm_sfm import sphere
 from edm_sfm.data import textures as tx
 from edm_sfm.data.textures import Material
+from edm_sfm.evaluation import camera_center as camera_centre
 
 WORLD_FRAME = "x right, y down (gravity +y), z forward; metres; floor y = 0, ceiling y = -height"
 SCENE_EXTENT = "diagonal of the axis-aligned bounding box of the room, metres"
@@ -283,10 +284,6 @@ class SceneBuilder:
 # --- rendering -----------------------------------------------------------------------------
 
 
-def camera_centre(cam_from_world_R: np.ndarray, cam_from_world_t: np.ndarray) -> np.ndarray:
-    return -np.asarray(cam_from_world_R, np.float64).T @ np.asarray(cam_from_world_t, np.float64)
-
-
 @functools.lru_cache(maxsize=4)
 def _bearings(width: int, height: int) -> np.ndarray:
     grid = sphere.bearing_grid(width, height)
@@ -302,7 +299,7 @@ def cast_rays_world(scene: Scene, cam_from_world_R: np.ndarray, cam_from_world_t
     import open3d as o3d
 
     R = np.asarray(cam_from_world_R, np.float64)
-    origin = camera_centre(R, cam_from_world_t)
+    origin = camera_centre(R, np.asarray(cam_from_world_t, np.float64))
     dirs = (bearings @ R).astype(np.float32)  # row form of R.T @ bearing
     rays = np.concatenate([np.broadcast_to(origin.astype(np.float32), dirs.shape), dirs], axis=-1)
     hits = scene.raycaster().cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays.reshape(-1, 6))))

@@ -21,6 +21,8 @@ import numpy as np
 import pycolmap
 from tqdm import tqdm
 
+from ..colmap import registered_poses
+from ..data.correspondence import relative_pose
 from ..errors import InputError
 from ..fileio import atomic_path, write_json
 from ..images import read_rgb
@@ -56,16 +58,6 @@ class DenseOptions:
 Pose = tuple[np.ndarray, np.ndarray]
 
 
-def registered_poses(model: pycolmap.Reconstruction) -> dict[str, Pose]:
-    """Image name -> (R, t) cam_from_world of every registered image."""
-    poses = {}
-    for image in model.images.values():
-        if image.has_pose:
-            pose = image.cam_from_world()
-            poses[image.name] = (pose.rotation.matrix(), np.asarray(pose.translation, dtype=np.float64))
-    return poses
-
-
 def covisible_partners(model: pycolmap.Reconstruction, count: int) -> dict[str, list[str]]:
     """For every registered image, the ``count`` images sharing the most 3-D points with it; a model
     without points (poses only) falls back to the nearest camera centres."""
@@ -84,13 +76,6 @@ def covisible_partners(model: pycolmap.Reconstruction, count: int) -> dict[str, 
                 if a != b:
                     shared[a][b] = -float(np.linalg.norm(ca - cb))  # nearer = larger
     return {name: [other for other, _ in counter.most_common(count)] for name, counter in shared.items()}
-
-
-def relative(pose_a: Pose, pose_b: Pose) -> Pose:
-    """cam_b_from_cam_a of two cam_from_world poses."""
-    (ra, ta), (rb, tb) = pose_a, pose_b
-    rotation = rb @ ra.T
-    return rotation, tb - rotation @ ta
 
 
 def _resize_warp(flow: np.ndarray, certainty: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
@@ -120,7 +105,7 @@ def fuse_panorama(
     estimates = []
     for other in partners:
         flow, certainty = _resize_warp(*matcher.dense(load(name), load(other)), options.width)
-        rotation, translation = relative(poses[name], poses[other])
+        rotation, translation = relative_pose(poses[name], poses[other])
         estimates.append(depth_from_warp(flow, certainty, rotation, translation, options.min_certainty,
                                          options.min_angle_deg, options.max_error_deg))
     return fuse_depths(estimates, options.relative_tolerance, options.min_support)
