@@ -135,3 +135,14 @@ def test_reconstruct_with_edm_weights_writes_dense_matches(sample, tmp_path):
     assert result.returncode in (0, 1) and "Traceback" not in result.stderr, result.stderr[-2000:]
     report = json.loads((out / "report.json").read_text())
     assert report["pairs"]["matched"] == 3 and report["options"]["matcher"] == "edm"
+
+
+def test_building_the_cli_loads_no_heavy_library():
+    """`edm-sfm --help` and argument errors stay fast: torch, open3d and gtsam load only in the commands."""
+    import subprocess
+    import sys
+
+    code = ("import sys, edm_sfm.cli as c; c.build_parser(); "
+            "print(sorted(m for m in ('torch', 'open3d', 'gtsam') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

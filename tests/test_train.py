@@ -160,3 +160,29 @@ def test_train_and_bench_on_a_generated_scene(tmp_path):
     matcher = load_edm_matcher(tmp_path / "run" / "model.safetensors", device="cpu", threshold=0.0)
     results = run_two_view(tmp_path / "data", {"edm": matcher}, min_overlap=0.0)
     assert results["pairs"] == 3 and results["matchers"]["edm"]["mean_matches"] > 0
+
+
+def test_fine_tune_from_a_model_with_coarse_strides_only(tmp_path):
+    """--init FILE starts from that model; --min-stride 4 trains strides 32..4 and leaves the finer refiners."""
+    data = [roll_item(32, 0), roll_item(64, 1)]
+    train(_config(tmp_path / "base", 1), data, progress=False)
+    base = load_model(tmp_path / "base" / "model.safetensors")
+    tuned_config = _config(tmp_path / "tuned", 2, init=str(tmp_path / "base" / "model.safetensors"), min_stride=4)
+    train(tuned_config, data, progress=False)
+    tuned = load_model(tmp_path / "tuned" / "model.safetensors")
+    columns = (tmp_path / "tuned" / "log.csv").read_text().splitlines()[0].split(",")
+    assert "reg4" in columns and "reg2" not in columns and "reg1" not in columns
+    before, after = base.state_dict(), tuned.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before if k.startswith(("refiner.2.", "refiner.1.")))
+    assert not all(torch.equal(before[k], after[k]) for k in before if k.startswith("refiner.4."))
+    with pytest.raises(ValueError, match="existing .safetensors"):
+        train(_config(tmp_path / "bad", 1, init=str(tmp_path / "missing.safetensors")), data, progress=False)
+
+
+def test_cosine_schedule_decays_to_five_percent():
+    from edm_sfm.train.config import lr_factor
+
+    config = TrainConfig(out="", steps=100, lr_schedule="cosine")
+    assert lr_factor(0, config) == pytest.approx(1.0) and lr_factor(100, config) == pytest.approx(0.05)
+    assert lr_factor(50, config) == pytest.approx(0.525)
+    assert lr_factor(77, TrainConfig(out="")) == 1.0

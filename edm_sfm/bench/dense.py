@@ -17,7 +17,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import open3d as o3d
 import pycolmap
 
 from ..colmap.mapping import points_arrays, registered_poses
@@ -29,6 +28,7 @@ COMPLETENESS_RADIUS_M = 0.05
 
 def surface_metrics(points: np.ndarray, mesh_path: Path, samples: int = 200_000) -> dict:
     """Accuracy of ``points`` (N, 3, true frame) against a mesh and the completeness of the mesh."""
+    import open3d as o3d
     mesh = o3d.io.read_triangle_mesh(str(mesh_path))
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
@@ -61,6 +61,8 @@ def depth_absrel(depth_dir: Path, truth_dir: Path, scale: float) -> float:
 
 def run_dense_bench(work: Path, weights: Path | None, progress: bool = False) -> dict:
     """Sample -> SIFT reconstruction -> EDM dense -> metrics for the dense and the sparse points."""
+    import open3d as o3d
+
     from ..dense.pipeline import DenseOptions, dense_reconstruct
     from ..matching import load_matcher
     from ..sfm.pipeline import reconstruct

@@ -27,7 +27,6 @@ from ..errors import InputError
 from ..fileio import atomic_path, write_json
 from ..images import read_rgb
 from ..viz import write_rgb
-from .cloud import clean_cloud, depth_to_points, point_cloud, poisson_mesh, write_cloud, write_mesh
 from .fusion import FusedDepth, fuse_depths
 from .triangulate import depth_from_warp
 
@@ -143,6 +142,8 @@ def dense_reconstruct(
     for name in tqdm(todo, desc="dense depth", unit="panorama", disable=not progress):
         _write_depth(depth_dir, Path(name).stem, fuse_panorama(matcher, name, partners[name], poses, load, options))
     seconds_depth = time.perf_counter() - start
+
+    from .cloud import clean_cloud, depth_to_points, point_cloud, poisson_mesh, write_cloud, write_mesh  # open3d
 
     start = time.perf_counter()
     points, colours = [], []

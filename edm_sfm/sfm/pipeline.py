@@ -25,7 +25,6 @@ from ..geometry import relative_pose
 from ..images import ImageInfo, load_mask, mask_lookup, nadir_mask, read_rgb, scan_folder
 from ..matching import load_matcher, select_pairs
 from ..matching.base import Matcher, Matches
-from .gtsam_mapper import GtsamMapperOptions, parse_scale_from, run_gtsam_mapper
 
 log = logging.getLogger(__name__)
 
@@ -152,6 +151,8 @@ def match_into_database(
 def _run_mapper(out: Path, images: Path, options: ReconstructOptions, progress: bool):
     """The chosen mapper on ``out/database.db``: (reconstruction or None, the mapper's own statistics)."""
     if options.mapper == "gtsam":
+        from .gtsam_mapper import GtsamMapperOptions, run_gtsam_mapper  # gtsam loads only when it is used
+
         return run_gtsam_mapper(out / "database.db", images, GtsamMapperOptions(scale_from=options.scale_from),
                                 progress)
     with tempfile.TemporaryDirectory(prefix=".mapper-", dir=out) as scratch:  # COLMAP's numbered models
@@ -166,6 +167,8 @@ def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions
     if options.max_size is not None and options.max_size < 64:
         raise InputError(f"--max-size {options.max_size}: must be at least 64 pixels")
     if options.scale_from is not None:
+        from .gtsam_mapper import parse_scale_from
+
         parse_scale_from(options.scale_from)  # bad text fails before any matching
     images, out = Path(images), Path(out)
     timings: dict[str, float] = {}

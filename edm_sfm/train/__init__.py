@@ -1,6 +1,9 @@
-"""Training EDM: the paper's loss, azimuth-roll augmentation, the loop with checkpoints, the ``train`` command."""
+"""Training EDM: the paper's loss (``loss``), azimuth-roll augmentation (``augment``), the loop with checkpoints
+(``loop``), the run's definition (``config``) and the ``train`` command (``cli``).
 
-from .loss import downsample_gt, edm_loss
-from .loop import TrainConfig, evaluate, train
+Import the submodules directly; this package stays light so that ``edm-sfm --help`` does not load torch.
+"""
 
-__all__ = ["TrainConfig", "downsample_gt", "edm_loss", "evaluate", "train"]
+from .config import TrainConfig
+
+__all__ = ["TrainConfig"]

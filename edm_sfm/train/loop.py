@@ -7,7 +7,7 @@ import csv
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -17,36 +17,10 @@ from torch.utils.data import DataLoader, Dataset
 from ..matching.edm.model import CONFIGS, EDM, normalise_images, save_weights
 from ..sphere import angle_between, grid_to_bearing
 from .augment import random_roll
+from .config import TrainConfig, lr_factor
 from .loss import edm_loss
 
 _TENSOR_KEYS = ("image_a", "image_b", "flow_a", "flow_b", "certainty_a", "certainty_b")
-
-
-@dataclass
-class TrainConfig:
-    """Everything that defines a run (stored in every checkpoint)."""
-
-    out: str
-    model: str = "small"
-    steps: int = 1000
-    batch_size: int = 4
-    lr: float = 1e-4  # decoders and refiners (paper)
-    lr_encoder: float = 5e-6  # encoder (paper; raise it when training from scratch)
-    weight_decay: float = 1e-2
-    lam: float = 0.01
-    seed: int = 0
-    device: str = "cpu"
-    amp: str = "none"  # "none" | "bf16" | "fp16" (CUDA)
-    roll_augment: bool = True
-    init: str = "scratch"  # "scratch" | "xfeat"
-    xfeat_weights: str | None = None
-    checkpoint_every: int = 500
-    log_every: int = 10
-    log_format: str = "csv"  # "csv" | "json"
-    workers: int = 0
-    grad_clip: float = 1.0
-    time_limit_s: float | None = None  # stop (with a checkpoint) after this many seconds
-    extra: dict = field(default_factory=dict)
 
 
 def collate(items: Sequence[dict]) -> dict[str, torch.Tensor]:
@@ -62,8 +36,20 @@ def build_model(config: TrainConfig) -> EDM:
 
         load_xfeat_backbone(model.encoder, config.xfeat_weights)
     elif config.init != "scratch":
-        raise ValueError(f"unknown init {config.init!r}")
+        _load_init(model, Path(config.init))
     return model.to(config.device)
+
+
+def _load_init(model: EDM, path: Path) -> None:
+    """Start from the weights of an EDM safetensors file of the same configuration."""
+    from ..matching.edm.model import load_model
+
+    if not path.is_file():
+        raise ValueError(f"--init {path}: not 'scratch', 'xfeat' or an existing .safetensors file")
+    source = load_model(path)
+    if source.config.name != model.config.name:
+        raise ValueError(f"--init {path} holds a {source.config.name!r} model, not {model.config.name!r}")
+    model.load_state_dict(source.state_dict())
 
 
 def build_optimizer(model: EDM, config: TrainConfig) -> torch.optim.AdamW:
@@ -168,10 +154,12 @@ def train(config: TrainConfig, dataset: Dataset, resume: bool = False, progress:
     for step, batch in enumerate(loader, start=start + 1):
         batch = {k: v.to(config.device) for k, v in batch.items()}
         with _autocast(config):
-            preds = model(normalise_images(batch["image_a"]), normalise_images(batch["image_b"]))
+            preds = model(normalise_images(batch["image_a"]), normalise_images(batch["image_b"]), config.min_stride)
         flow = torch.cat([batch["flow_a"], batch["flow_b"]])
         certainty = torch.cat([batch["certainty_a"], batch["certainty_b"]])
         loss, parts = edm_loss(preds, flow, certainty, config.lam)
+        for group, base in zip(optimizer.param_groups, (config.lr_encoder, config.lr)):
+            group["lr"] = base * lr_factor(step, config)
         optimizer.zero_grad(set_to_none=True)
         scaler.scale(loss).backward()
         scaler.unscale_(optimizer)

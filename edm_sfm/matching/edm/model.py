@@ -100,9 +100,13 @@ class EDM(nn.Module):
         ids = {id(p) for p in self.encoder.parameters()}
         return [p for p in self.parameters() if id(p) not in ids]
 
-    def forward(self, image_a: torch.Tensor, image_b: torch.Tensor) -> dict[int, dict[str, torch.Tensor]]:
+    def forward(self, image_a: torch.Tensor, image_b: torch.Tensor,
+                min_stride: int = 1) -> dict[int, dict[str, torch.Tensor]]:
         """Predictions per stride: ``bearing`` (2B, 3, h, w) unit vectors in the other image, ``logit``
-        (2B, 1, h, w) certainty logits, and at fine strides ``grid`` (2B, h, w, 2)."""
+        (2B, 1, h, w) certainty logits, and at fine strides ``grid`` (2B, h, w, 2).
+
+        ``min_stride`` stops after that stride (training the coarse stages first is ~4x faster without the
+        stride-2 and stride-1 refiners, which cost most of the time at full resolution)."""
         b = image_a.shape[0]
         feats = self.encoder(torch.cat([image_a, image_b]))
         query = {int(s): proj(feats[int(s)]) for s, proj in self.proj.items()}
@@ -110,6 +114,8 @@ class EDM(nn.Module):
         preds: dict[int, dict[str, torch.Tensor]] = {}
         bearing = logit = None
         for s in self.config.coarse_strides:
+            if s < min_stride:
+                break
             fa, fb = query[s], ref[s]
             h, w = fa.shape[-2:]
             if bearing is not None:
@@ -118,6 +124,8 @@ class EDM(nn.Module):
             bearing, logit = self.decoder[str(s)](mu.to(fa.dtype), fa, bearing, logit)
             preds[s] = {"bearing": bearing, "logit": logit}
         for s in self.config.fine_strides:
+            if s < min_stride:
+                break
             fa, fb = query[s], ref[s]
             h, w = fa.shape[-2:]
             bearing, logit = upsample_bearings(bearing.detach(), (h, w)), upsample_erp(logit.detach(), (h, w))
