@@ -149,3 +149,24 @@ def test_bench_scene_row_and_table():
     assert "bundle_adjustment" in result["seconds"] and result["seconds"]["total"] > 0
     assert "two-rooms/8/s2" in bench.format_table([row])
     assert bench.summarize([row])["gtsam"]["registered"] == 8
+
+
+def test_pixel_noise_covariance_matches_monte_carlo_in_gtsam_tangent_basis():
+    """Pixel-isotropic noise, pushed through the ERP projection, has the covariance the BA weights with
+    (in the basis of GTSAM's residual, measured.localCoordinates(projected)); near a pole east-west shrinks."""
+    import gtsam
+
+    from edm_sfm import sphere
+    from edm_sfm.sfm.bundle import pixel_noise_covariances
+
+    width, height, rng = 1024, 512, np.random.default_rng(0)
+    for uv in [(300.5, 256.0), (900.0, 60.0), (40.0, 470.0)]:
+        bearing = sphere.pixel_to_bearing(np.array([uv]), width, height)[0]
+        measured = gtsam.Unit3(bearing)
+        noisy = sphere.pixel_to_bearing(np.array(uv) + rng.normal(0, 1.0, (4000, 2)), width, height)
+        local = np.array([measured.localCoordinates(gtsam.Unit3(b)) for b in noisy])
+        predicted = pixel_noise_covariances(bearing[None], 2 * np.pi / width)[0]
+        assert np.allclose(np.cov(local.T), predicted, rtol=0.1, atol=0.1 * predicted.max())
+    north, east = np.linalg.eigvalsh(pixel_noise_covariances(sphere.pixel_to_bearing(
+        np.array([[900.0, 60.0]]), width, height), 1.0)[0])[::-1]
+    assert east / north == pytest.approx(np.cos(np.radians(90 - 60 * 180 / 512)) ** 2, rel=1e-6)

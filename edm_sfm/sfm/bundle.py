@@ -1,6 +1,12 @@
 """Bundle adjustment on bearings: GTSAM ``GeneralSFMFactorSphericalCamera`` (residual on the unit sphere, so
 no ERP stretching near the poles and no z > 0 assumption), a robust loss, the first camera fixed.
 
+Noise model: keypoints (SIFT's, or EDM's quantised warp) live on the ERP pixel grid, so by default each
+observation's noise is isotropic in ERP *pixels*; on the sphere that is an ellipse, σ north-south = σ and
+σ east-west = σ cos(latitude), expressed in the tangent basis GTSAM uses for that bearing (``Unit3.basis``).
+This is the maximum-likelihood weighting for pixel noise (what COLMAP's pixel BA assumes), without COLMAP's
+stretching of residuals near the poles. ``noise="angular"`` weights every observation alike on the sphere.
+
 The scale gauge is left to Levenberg-Marquardt's damping; the mapper fixes the scale afterwards.
 """
 
@@ -17,19 +23,48 @@ from edm_sfm.sfm.tracks import Poses, Tracks
 
 @dataclass
 class BundleOptions:
-    sigma_deg: float = 0.1  # angular noise of one observation
+    sigma_deg: float = 0.1  # noise of one observation: north-south (and at the equator), in degrees
+    noise: str = "pixel"  # "pixel" (isotropic in ERP pixels) | "angular" (isotropic on the sphere)
     loss: str = "huber"  # "huber" | "cauchy" | "none"
     loss_scale: float = 2.0  # in sigmas
     max_iterations: int = 50
     relative_error_tol: float = 1e-5
 
 
-def _noise(options: BundleOptions):
-    base = gtsam.noiseModel.Isotropic.Sigma(2, math.radians(options.sigma_deg))
+MIN_COS_LATITUDE = 0.1  # east-west sigma floor near the poles (beyond ~84° of latitude)
+
+
+def pixel_noise_covariances(bearings: np.ndarray, sigma: float) -> np.ndarray:
+    """(K, 2, 2) covariances, in each bearing's ``Unit3.basis()``, of noise isotropic in ERP pixels with
+    ``sigma`` radians per pixel: σ² (cos²φ e eᵀ + n nᵀ) with e, n the east and south unit tangents."""
+    x, y, z = bearings.T
+    cos_lat = np.sqrt(x * x + z * z)
+    safe = np.where(cos_lat > 1e-12, cos_lat, 1.0)
+    east = np.stack([z / safe, np.zeros_like(x), -x / safe], axis=1)
+    east[cos_lat <= 1e-12] = (1.0, 0.0, 0.0)
+    south = np.cross(bearings, east)  # completes (east, south, bearing); y is down, so this is the +φ direction
+    c2 = np.maximum(cos_lat, MIN_COS_LATITUDE) ** 2
+    cov3 = sigma ** 2 * (c2[:, None, None] * east[:, :, None] * east[:, None, :] + south[:, :, None] * south[:, None, :])
+    basis = np.stack([gtsam.Unit3(b).basis() for b in bearings])  # (K, 3, 2)
+    return np.einsum("kai,kab,kbj->kij", basis, cov3, basis)
+
+
+def _robust(options: BundleOptions, base):
     if options.loss == "none":
         return base
     kernels = {"huber": gtsam.noiseModel.mEstimator.Huber, "cauchy": gtsam.noiseModel.mEstimator.Cauchy}
     return gtsam.noiseModel.Robust.Create(kernels[options.loss].Create(options.loss_scale), base)
+
+
+def observation_noise(bearings: np.ndarray, options: BundleOptions) -> list:
+    """One GTSAM noise model per observation (the same object for all with ``noise="angular"``)."""
+    sigma = math.radians(options.sigma_deg)
+    if options.noise == "angular":
+        return [_robust(options, gtsam.noiseModel.Isotropic.Sigma(2, sigma))] * len(bearings)
+    if options.noise != "pixel":
+        raise ValueError(f"unknown noise model {options.noise!r} (pixel or angular)")
+    return [_robust(options, gtsam.noiseModel.Gaussian.Covariance(c))
+            for c in pixel_noise_covariances(bearings, sigma)]
 
 
 def _camera_key(image_id: int) -> int:
@@ -62,7 +97,6 @@ def bundle_adjust(tracks: Tracks, poses: Poses, fixed: int, options: BundleOptio
     ``fixed`` is the image whose pose is held (the gauge). Returns the new poses and LM statistics.
     """
     options = options or BundleOptions()
-    noise = _noise(options)
     used = tracks.used()
     if selection is not None:
         used &= selection[tracks.track]
@@ -76,7 +110,7 @@ def bundle_adjust(tracks: Tracks, poses: Poses, fixed: int, options: BundleOptio
     points = np.unique(tracks.track[used])
     for p in points:
         values.insert(_point_key(int(p)), tracks.points[p])
-    for k in used:
+    for k, noise in zip(used, observation_noise(tracks.bearing[used], options)):
         factors.add(gtsam.GeneralSFMFactorSphericalCamera(
             gtsam.Unit3(tracks.bearing[k]), noise, _camera_key(int(tracks.image[k])), _point_key(int(tracks.track[k]))))
     factors.add(gtsam.PriorFactorSphericalCamera(_camera_key(fixed), values.atSphericalCamera(_camera_key(fixed)),
