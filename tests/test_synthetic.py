@@ -206,3 +206,19 @@ def test_render_view_normals_tripod_and_corner_darkening(scene: syn.Scene) -> No
     ratio = ratio[:, cols]
     assert ratio[corner_rows].mean() < 0.9 * ratio[mid_rows].mean()
     assert ratio[mid_rows].mean() > 0.95
+
+
+def test_textureless_finish_paints_every_wall_and_ceiling() -> None:
+    """``finish="textureless"``: plain walls and ceilings, carpet or paint floors; "mixed" stays as it was."""
+    from edm_sfm.data import layouts
+
+    names = lambda gen: [m.name for m in gen.scene.materials]  # noqa: E731
+    for index in range(4):
+        plain = names(layouts.generate_scene(5, index, "test", finish="textureless"))
+        assert not any(n.startswith(("wall_", "ceiling_", "floor_")) and n not in
+                       ("wall_paint", "ceiling_paint", "floor_carpet", "floor_paint") for n in plain), plain
+    mixed = [names(layouts.generate_scene(5, index, "test")) for index in range(8)]
+    assert any(n in ("wall_pictures", "wall_bricks", "wall_plaster", "wall_mural") for m in mixed for n in m)
+    assert names(layouts.generate_scene(5, 3, "test")) == names(layouts.generate_scene(5, 3, "test", finish="mixed"))
+    with pytest.raises(ValueError, match="finish"):
+        layouts.generate_scene(5, 0, "test", finish="glossy")

@@ -30,12 +30,14 @@ def _size(text: str) -> tuple[int, int]:
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``data`` with ``synth``, ``pairs`` and ``show`` to an argparse sub-parser collection."""
+    from ..cli import _common  # -q / -v like every other command
+
     data = subparsers.add_parser("data", help="synthetic training data, pair lists, ground-truth pictures",
                                  description="Make and inspect ERP datasets (one folder per scene: images/, "
                                  "depth/, sparse/, pairs.txt, scene.ply).")
     sub = data.add_subparsers(dest="data_command", required=True)
 
-    p = sub.add_parser("synth", help="render a synthetic indoor dataset (resumable)",
+    p = sub.add_parser("synth", parents=[_common()], help="render a synthetic indoor dataset (resumable)",
                        description="Render procedural indoor scenes (rooms, L-shapes, corridors, suites of rooms "
                        "joined by doorways) along walk-through trajectories. Scenes already complete in OUT are "
                        "skipped.")
@@ -47,10 +49,13 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--split", choices=("train", "test"), default="train",
                    help="texture split: disjoint photos and procedural seed streams (default %(default)s)")
     p.add_argument("--no-augment", action="store_true", help="no exposure / white balance / noise / JPEG")
+    p.add_argument("--finish", choices=("mixed", "textureless"), default="mixed",
+                   help="room finishes: mixed (half the walls textured) or textureless (plain paint walls and "
+                   "ceilings, carpet or paint floors: the hard case for SIFT) (default %(default)s)")
     p.add_argument("--threads", type=int, default=None, help="render threads (default: CPU count)")
     p.set_defaults(func=_cmd_synth)
 
-    p = sub.add_parser("pairs", help="list the pairs of a dataset with overlap >= a threshold",
+    p = sub.add_parser("pairs", parents=[_common()], help="list the pairs of a dataset with overlap >= a threshold",
                        description="Read every scene's pairs.txt (or compute it from depth and poses where missing) "
                        "and print the pairs with overlap >= --min-overlap and a histogram of all overlaps.")
     p.add_argument("dataset", type=Path, help="dataset folder (scene folders) or one scene folder")
@@ -58,7 +63,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="write the pairs here ('scene/a scene/b overlap')")
     p.set_defaults(func=_cmd_pairs)
 
-    p = sub.add_parser("show", help="draw A, B and B warped into A times the GT certainty",
+    p = sub.add_parser("show", parents=[_common()], help="draw A, B and B warped into A times the GT certainty",
                        description="NAME_A / NAME_B are image names; with a dataset of several scenes write "
                        "them as SCENE/NAME.")
     p.add_argument("dataset", type=Path)
@@ -92,7 +97,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     if args.scenes < 1 or args.views_per_scene < 2:
         raise InputError("--scenes must be >= 1 and --views-per-scene >= 2")
     config = SynthConfig(views=args.views_per_scene, width=width, height=height, seed=args.seed, split=args.split,
-                         photometric=not args.no_augment)
+                         photometric=not args.no_augment, finish=args.finish)
     started, made, skipped = time.perf_counter(), 0, 0
     for _, meta in synthesize(args.out, args.scenes, config, progress=not getattr(args, "quiet", False),
                               threads=args.threads):

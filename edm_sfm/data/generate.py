@@ -49,6 +49,7 @@ class SynthConfig:
     occlusion: float = 0.5
     photometric: bool = True
     tripod_probability: float = 0.3
+    finish: str = "mixed"  # "mixed" | "textureless" (plain walls, ceilings and floors; see layouts.FINISHES)
     version: int = FORMAT_VERSION
 
 
@@ -102,7 +103,7 @@ def render_scene(out_dir: Path, index: int, config: SynthConfig, threads: int | 
     (work / "images").mkdir(parents=True)
     (work / "depth").mkdir()
     started = time.perf_counter()
-    gen = layouts.generate_scene(config.seed, index, config.split)
+    gen = layouts.generate_scene(config.seed, index, config.split, finish=config.finish)
     rng = np.random.default_rng([tx.SPLIT_SEED[config.split], config.seed, index, 1])
     poses_list = layouts.walk(gen, config.views, rng)
     names = view_names(config.views)
@@ -136,7 +137,10 @@ def is_complete(scene_dir: Path, config: SynthConfig | None = None) -> bool:
     meta = scene_dir / "scene.json"
     if not meta.exists():
         return False
-    return config is None or json.loads(meta.read_text()).get("config") == asdict(config)
+    if config is None:
+        return True
+    stored = json.loads(meta.read_text()).get("config") or {}
+    return {**asdict(SynthConfig()), **stored} == asdict(config)  # settings added later read as their defaults
 
 
 def synthesize(out_dir: str | os.PathLike, scenes: int, config: SynthConfig, progress: bool = False,

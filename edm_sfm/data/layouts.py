@@ -178,7 +178,11 @@ class Palette:
     window: int
 
 
-def _palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_rooms: int) -> Palette:
+FINISHES = ("mixed", "textureless")  # textureless: plain paint walls and ceilings, painted or carpeted floors
+
+
+def _palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_rooms: int,
+             finish: str = "mixed") -> Palette:
     texels = lambda size: tx.texels(size, DATA_TEXELS_PER_M)  # noqa: E731
 
     def mat(name, make, size_m, **kw) -> int:
@@ -194,7 +198,7 @@ def _palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_
 
     def wall() -> int:
         r = rng.random()
-        if r < 0.5:  # plain paint: the textureless case real tours are full of
+        if r < 0.5 or finish == "textureless":  # plain paint: the textureless case real tours are full of
             return mat("wall_paint", paint, (3.0, 3.0), rgb=paint_colour(), grain=rng.uniform(0.005, 0.03))
         if r < 0.7:
             return mat("wall_pictures", tx.collage, (4.0, 3.0), names=pool.colour + pool.grey,
@@ -210,6 +214,8 @@ def _palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_
 
     def floor() -> int:
         r = rng.random()
+        if finish == "textureless":
+            r = 0.65 + 0.35 * r  # carpet or paint
         if r < 0.4:
             return mat("floor_wood", tx.wood, (4.0, 4.0), plank_width=int(rng.integers(14, 30)),
                        base=tuple(tx.jitter_colour((0.55, 0.38, 0.22), rng, 0.25)))
@@ -221,7 +227,7 @@ def _palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_
         return mat("floor_paint", paint, (3.0, 3.0), rgb=tuple(tx.jitter_colour((0.5, 0.5, 0.5), rng, 0.2)))
 
     def ceiling() -> int:
-        if rng.random() < 0.7:
+        if rng.random() < 0.7 or finish == "textureless":
             return mat("ceiling_paint", paint, (3.0, 3.0), rgb=(0.93, 0.93, 0.91), grain=0.01)
         return mat("ceiling_panels", tx.ceiling_panels, (3.0, 3.0), panel=int(rng.integers(50, 80)))
 
@@ -422,14 +428,18 @@ class GeneratedScene:
     seed: tuple
 
 
-def generate_scene(seed: int, index: int = 0, split: str = "train", kind: str | None = None) -> GeneratedScene:
-    """A random furnished indoor scene, deterministic from ``(seed, index, split)``; texture sources and
-    procedural seed streams come from the split's :class:`~edm_sfm.data.textures.TexturePool`."""
+def generate_scene(seed: int, index: int = 0, split: str = "train", kind: str | None = None,
+                   finish: str = "mixed") -> GeneratedScene:
+    """A random furnished indoor scene, deterministic from ``(seed, index, split, finish)``; texture sources and
+    procedural seed streams come from the split's :class:`~edm_sfm.data.textures.TexturePool`. ``finish``
+    "textureless" gives every room plain walls and ceilings (furniture, frames and windows keep their textures)."""
+    if finish not in FINISHES:
+        raise ValueError(f"unknown finish {finish!r} (choose from {', '.join(FINISHES)})")
     pool = tx.TexturePool(split)
     rng = np.random.default_rng([pool.seed_tag, seed, index])
     plan = make_plan(rng, kind)
     b = SceneBuilder()
-    pal = _palette(b, rng, pool, len(set(plan.room_of)))
+    pal = _palette(b, rng, pool, len(set(plan.room_of)), finish)
     exterior = _shell(b, plan, pal, rng)
     _door_frames(b, plan, pal)
     _windows(b, exterior, pal, rng, plan.heights)
