@@ -29,3 +29,26 @@ def test_depth_absrel_scales_model_depth(tmp_path):
     np.save(ours / "p.npy", model)
     np.save(ours / "p.confidence.npy", np.ones_like(model))
     assert abs(depth_absrel(ours, truth, scale=2.0) - 0.1) < 1e-6
+
+
+def test_ground_truth_matcher_gives_the_true_warp(tmp_path):
+    """The oracle of `bench dense --matcher oracle` recognises the pipeline's images and returns the true
+    correspondences: triangulating them with the true poses gives the rendered depth."""
+    from edm_sfm.bench.dense import GroundTruthMatcher
+    from edm_sfm.data.correspondence import relative_pose
+    from edm_sfm.data.synthetic import make_sample
+    from edm_sfm.dense.triangulate import depth_from_warp
+    from edm_sfm.images import read_rgb
+
+    sample = make_sample(tmp_path / "s", num_views=2, width=256, height=128, supersample=1, gt_model=False)
+    oracle = GroundTruthMatcher(sample, 128)
+    a, b = sample["names"]
+    load = lambda n: read_rgb(sample["out_dir"] / "images" / n, 128)  # noqa: E731
+    flow, certainty = oracle.dense(load(a), load(b))
+    assert flow.shape == (64, 128, 2) and certainty.mean() > 0.3
+    rotation, translation = relative_pose(sample["poses"][a], sample["poses"][b])
+    estimate = depth_from_warp(flow, certainty, rotation, translation, 0.5, 1.0, 1.0)
+    truth = oracle.depth[a]
+    known = estimate.depth > 0
+    assert known.mean() > 0.2
+    assert np.median(np.abs(estimate.depth[known] - truth[known]) / truth[known]) < 0.02

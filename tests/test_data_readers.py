@@ -143,3 +143,27 @@ def test_replica_shifted_view_matches_a_true_render(views, tmp_path) -> None:
 def test_real_replica_views_read() -> None:
     views = readers.read_replica(REPLICA)
     assert len(views) == 6 and all(v.depth.shape == (160, 320) and v.depth.min() > 0 for v in views)
+
+
+def test_data_replica_command_writes_scene_folders(views, tmp_path) -> None:
+    import argparse
+
+    from edm_sfm.data.cli import register
+    from edm_sfm.data.generate import read_pairs
+
+    _, views = views
+    src = tmp_path / "replica360"
+    src.mkdir()
+    cv2.imwrite(str(src / "room-rgb.png"), cv2.cvtColor(views[0].rgb, cv2.COLOR_RGB2BGR))
+    readers.write_dpt(src / "room-depth.dpt", views[0].depth)
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["data", "replica", str(src), str(tmp_path / "out"), "-q"])
+    assert args.func(args) == 0
+    scene = tmp_path / "out" / "room"
+    assert sorted(p.name for p in (scene / "images").iterdir()) == ["room.png", "room_s0.png", "room_s1.png",
+                                                                  "room_s2.png"]
+    pairs = read_pairs(scene / "pairs.txt")
+    assert len(pairs) == 6 and all(0.0 <= o <= 1.0 for _, _, o in pairs)
+    with pytest.raises(InputError):
+        args.func(parser.parse_args(["data", "replica", str(tmp_path / "missing"), str(tmp_path / "o2")]))

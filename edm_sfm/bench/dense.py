@@ -6,12 +6,14 @@ measure against the true mesh: accuracy (distance of points to the surface: medi
 percentile), completeness (fraction of surface samples within 5 cm of a point), per-panorama depth
 AbsRel against the rendered depth, points per minute — for the dense cloud and for the sparse SIFT
 points. With ``--json`` the last line is one JSON object (``completeness``, ``accuracy_median_m``,
-``points``, ...).
+``points``, ...). ``--matcher oracle`` replaces EDM by the true correspondences (from the rendered depth and
+poses) at the same resolution: the ceiling of the dense stage itself, whatever the matcher.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 from pathlib import Path
 
@@ -20,8 +22,10 @@ import numpy as np
 import pycolmap
 
 from ..colmap.mapping import points_arrays, registered_poses
+from ..data.correspondence import gt_warp
 from ..data.synthetic import make_sample
 from ..evaluation import align_sim3, apply_sim3, camera_center
+from ..images import read_rgb
 
 COMPLETENESS_RADIUS_M = 0.05
 
@@ -59,8 +63,33 @@ def depth_absrel(depth_dir: Path, truth_dir: Path, scale: float) -> float:
     return float(np.median(values)) if values else float("nan")
 
 
-def run_dense_bench(work: Path, weights: Path | None, progress: bool = False) -> dict:
-    """Sample -> SIFT reconstruction -> EDM dense -> metrics for the dense and the sparse points."""
+class GroundTruthMatcher:
+    """The dense-matcher protocol answered with the sample's true correspondences at ``width`` (an oracle).
+
+    Images are recognised by their pixels (the pipeline hands over arrays read with :func:`read_rgb` at the
+    same width), so the pipeline runs unchanged."""
+
+    def __init__(self, sample: dict, width: int) -> None:
+        height, folder = width // 2, Path(sample["out_dir"])
+        self.names, self.depth, self.poses = {}, {}, sample["poses"]
+        for name in sample["names"]:
+            self.names[self._key(read_rgb(folder / "images" / name, width))] = name
+            depth = np.load(folder / "depth" / f"{Path(name).stem}.npy")
+            self.depth[name] = cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
+
+    @staticmethod
+    def _key(rgb: np.ndarray) -> str:
+        return hashlib.sha1(np.ascontiguousarray(rgb).tobytes()).hexdigest()
+
+    def dense(self, rgb_a: np.ndarray, rgb_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a, b = self.names[self._key(rgb_a)], self.names[self._key(rgb_b)]
+        flow, certain = gt_warp(self.depth[a], self.depth[b], self.poses[a], self.poses[b])
+        return flow, certain.astype(np.float32)
+
+
+def run_dense_bench(work: Path, weights: Path | None, progress: bool = False, matcher: str = "edm") -> dict:
+    """Sample -> SIFT reconstruction -> dense (EDM, or the true matches with ``matcher="oracle"``) -> metrics
+    for the dense and the sparse points."""
     import open3d as o3d
 
     from ..dense.pipeline import DenseOptions, dense_reconstruct
@@ -77,9 +106,15 @@ def run_dense_bench(work: Path, weights: Path | None, progress: bool = False) ->
     truth = np.array([camera_center(*sample["poses"][n]) for n in names])
     scale, rotation, translation = align_sim3(estimated, truth)
 
-    options = {"weights": weights} if weights else {}
-    dense = dense_reconstruct(out, sample["out_dir"] / "images", load_matcher("edm", sample="dense", **options),
-                              DenseOptions(), progress=progress)
+    dense_options = DenseOptions()
+    if matcher == "oracle":
+        dense_matcher = GroundTruthMatcher(sample, dense_options.width)
+        out = work / "oracle"  # its own dense folder (dense outputs resume), the same SIFT model
+        (out / "sparse" / "0").mkdir(parents=True, exist_ok=True)
+        model.write(str(out / "sparse" / "0"))
+    else:
+        dense_matcher = load_matcher("edm", sample="dense", **({"weights": weights} if weights else {}))
+    dense = dense_reconstruct(out, sample["out_dir"] / "images", dense_matcher, dense_options, progress=progress)
     cloud = o3d.io.read_point_cloud(str(out / "dense" / "points.ply"))
     dense_points = apply_sim3(np.asarray(cloud.points), scale, rotation, translation)
     sparse_points = apply_sim3(points_arrays(model)[0], scale, rotation, translation)
@@ -89,11 +124,12 @@ def run_dense_bench(work: Path, weights: Path | None, progress: bool = False) ->
         "points_per_minute": dense["points_per_minute"],
         "dense_seconds": sum(dense["timings_s"].values()),
         "sparse": surface_metrics(sparse_points, sample["out_dir"] / "scene.ply"),
+        "matcher": matcher,
     }
 
 
 def format_table(result: dict) -> str:
-    rows = [("dense (EDM)", result), ("sparse (SIFT + COLMAP)", result["sparse"])]
+    rows = [(f"dense ({result.get('matcher', 'edm')})", result), ("sparse (SIFT + COLMAP)", result["sparse"])]
     lines = [f"{'points':<24} {'count':>9} {'acc. median':>12} {'acc. p90':>10} {'completeness @5cm':>18}"]
     for label, r in rows:
         lines.append(f"{label:<24} {r['points']:>9} {r['accuracy_median_m']:>11.4f}m {r['accuracy_p90_m']:>9.4f}m "
@@ -110,13 +146,16 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                               description=__doc__.split("\n\n")[0])
     p.add_argument("--work", type=Path, default=Path("edm-sfm-bench-dense"), help="working folder (default %(default)s)")
     p.add_argument("--weights", type=Path, default=None, help="EDM weights (default: the shipped ones)")
+    p.add_argument("--matcher", choices=("edm", "oracle"), default="edm",
+                   help="oracle: the true correspondences instead of EDM, the dense stage's own ceiling "
+                   "(default %(default)s)")
     p.add_argument("--json", action="store_true", help="end with one JSON line")
     p.set_defaults(func=_cmd_dense)
     return p
 
 
 def _cmd_dense(args: argparse.Namespace) -> int:
-    result = run_dense_bench(args.work, args.weights, progress=not args.quiet)
+    result = run_dense_bench(args.work, args.weights, progress=not args.quiet, matcher=args.matcher)
     print(format_table(result))
     if args.json:
         print(json.dumps(result))

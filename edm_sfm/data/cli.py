@@ -71,7 +71,28 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("name_b")
     p.add_argument("--out", type=Path, required=True, help="picture to write (PNG or JPEG)")
     p.set_defaults(func=_cmd_show)
+
+    p = sub.add_parser("replica", parents=[_common()], help="semi-real test scenes from Replica 360 views",
+                       description="For every NAME-rgb.png / NAME-depth.dpt in SRC (one ERP view with metric depth), "
+                       "write a scene folder OUT/NAME with that view and three re-renderings from shifted and turned "
+                       "cameras (the depth-lifted panorama splatted with a z-buffer), with exact poses, depth and "
+                       "pairs.txt: a two-view test set of real indoor appearance. Research-only data: evaluate on "
+                       "it, never train shipped weights on it.")
+    p.add_argument("src", type=Path, help="folder of NAME-rgb.png and NAME-depth.dpt files")
+    p.add_argument("out", type=Path, help="output dataset folder")
+    p.set_defaults(func=_cmd_replica)
     return data
+
+
+def _cmd_replica(args: argparse.Namespace) -> int:
+    from .readers import REPLICA_SHIFTS, REPLICA_YAWS, read_replica, replica_pairs, write_scene
+
+    if not args.src.is_dir():
+        raise InputError(f"{args.src}: not a folder")
+    for view in read_replica(args.src):
+        scene = write_scene(args.out / Path(view.name).stem, replica_pairs(view, REPLICA_SHIFTS, REPLICA_YAWS))
+        print(f"{scene}: {len(list((scene / 'images').iterdir()))} views")
+    return 0
 
 
 def _say(args: argparse.Namespace, text: str) -> None:
