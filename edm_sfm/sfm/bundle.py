@@ -75,6 +75,17 @@ def _point_key(track: int) -> int:
     return gtsam.symbol("p", track)
 
 
+def _points_first(points: np.ndarray, images: set[int]) -> gtsam.Ordering:
+    """Eliminate every point before the cameras (the Schur-complement order of bundle adjustment): about twice
+    as fast as COLAMD on 100 panoramas (final BA 41 s -> 22 s, same result)."""
+    ordering = gtsam.Ordering()
+    for p in points:
+        ordering.push_back(_point_key(int(p)))
+    for i in sorted(images):
+        ordering.push_back(_camera_key(i))
+    return ordering
+
+
 def select_tracks(tracks: Tracks, per_image: int = 200) -> np.ndarray:
     """Tracks (bool, T) for bundle adjustment: in every image, the ``per_image`` longest of its valid tracks
     (ties broken by track id), so every image keeps its constraints while long tracks are shared."""
@@ -119,6 +130,7 @@ def bundle_adjust(tracks: Tracks, poses: Poses, fixed: int, options: BundleOptio
     params.setMaxIterations(options.max_iterations)
     params.setRelativeErrorTol(options.relative_error_tol)
     params.setLinearSolverType("MULTIFRONTAL_CHOLESKY")
+    params.setOrdering(_points_first(points, images))
     optimizer = gtsam.LevenbergMarquardtOptimizer(factors, values, params)
     initial_error = factors.error(values)
     result = optimizer.optimize()

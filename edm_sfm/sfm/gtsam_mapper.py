@@ -87,7 +87,7 @@ class GtsamMapperOptions:
     min_tri_angle_deg: float = 1.0
     ba_rounds: int = 2  # rounds of BA + re-triangulation / filtering, then a final BA
     ba_tracks_per_image: int = 300  # tracks per image in the BA rounds (the longest); the rest are re-triangulated
-    ba_final_tracks_per_image: int = 2000  # ... and in the final BA (accuracy: more observations per pose)
+    ba_final_tracks_per_image: int = 5000  # ... and in the final BA (accuracy: every track of a 30-view room)
     bundle: BundleOptions = field(default_factory=lambda: BundleOptions(sigma_deg=float("nan")))
     min_observations: int = 15  # images with fewer used observations are not registered
     scale_from: str | None = None
