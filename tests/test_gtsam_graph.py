@@ -6,7 +6,7 @@ import pytest
 from edm_sfm.errors import InputError
 from edm_sfm.geometry import rotation_angle_deg, rotation_from_axis_angle
 from edm_sfm.sfm.gtsam_mapper import parse_scale_from
-from edm_sfm.sfm.rotations import average_rotations
+from edm_sfm.sfm.rotations import average_rotations, chordal_rotations
 from edm_sfm.sfm.tracks import build_tracks
 from edm_sfm.sfm.translations import mfas_outliers, recover_positions, world_directions
 from edm_sfm.sfm.view_graph import Edge, ViewGraph, largest_component, prune_by_cycles
@@ -64,6 +64,25 @@ def test_rotation_averaging_matches_truth_and_drops_outliers(ring):
     assert len(estimated) == 12
     assert max(_aligned_rotation_errors(estimated, rotations)) < 1.0
     assert stats["removed_rotation_outliers"] >= 1 and (3, 5) not in graph.edges
+
+
+def test_chordal_initialisation_is_exact_without_noise_and_robust_after_refinement(ring, monkeypatch):
+    rotations, centres, pairs, rng = ring
+    exact = chordal_rotations(_graph(rotations, centres, pairs, rng, noise_deg=0.0))
+    assert max(_aligned_rotation_errors(exact, rotations)) < 1e-6
+    assert all(abs(np.linalg.det(r) - 1) < 1e-9 for r in exact.values())
+    # when Shonan cannot certify (outliers), the chordal start + robust refinement still finds the truth
+    import edm_sfm.sfm.rotations as rot
+
+    def no_shonan(graph):
+        raise RuntimeError("Shonan::run did not converge for given max_p")
+
+    monkeypatch.setattr(rot, "shonan_rotations", no_shonan)
+    graph = _graph(rotations, centres, pairs, rng, noise_deg=0.3)
+    graph.edges[(3, 5)].rotation = rotation_from_axis_angle(np.array([0.0, np.pi, 0.0])) @ graph.edges[(3, 5)].rotation
+    estimated, stats = average_rotations(graph, max_residual_deg=5.0)
+    assert stats["initialisation"] == "chordal" and (3, 5) not in graph.edges
+    assert max(_aligned_rotation_errors(estimated, rotations)) < 1.0
 
 
 def test_translation_recovery_and_mfas(ring):

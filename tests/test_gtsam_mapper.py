@@ -170,3 +170,15 @@ def test_pixel_noise_covariance_matches_monte_carlo_in_gtsam_tangent_basis():
     north, east = np.linalg.eigvalsh(pixel_noise_covariances(sphere.pixel_to_bearing(
         np.array([[900.0, 60.0]]), width, height), 1.0)[0])[::-1]
     assert east / north == pytest.approx(np.cos(np.radians(90 - 60 * 180 / 512)) ** 2, rel=1e-6)
+
+
+def test_symmetric_room_confusions_pass_two_view_checks_but_not_the_mapper(tmp_path):
+    """Wrong pairs under a false motion with translation (the room turned 180°) are verified "ok" pair by pair;
+    the mapper's cycle and rotation checks still reject them and every pose stays right."""
+    spec = bench.SceneSpec(layout="hall", num_views=12, seed=2, width=1024, num_points=2500, wrong_pairs=3,
+                           outlier_ratio=0.3, wrong_kind="symmetric")
+    data = bench.make_database(tmp_path / "database.db", spec)
+    assert data["counts"]["wrong_pairs"] == 3 and data["counts"]["pure_rotation"] == 0
+    rec, stats = run_gtsam_mapper(tmp_path / "database.db", None, progress=False)
+    ev = evaluate_poses(bench.model_poses(rec), data["poses"])
+    assert rec.num_reg_images() == spec.num_views and ev["max_position_error"] < 0.05

@@ -49,6 +49,8 @@ class SceneSpec:
     # on the sphere with the same sigma at the equator (dense spherical matches such as EDM's)
     outlier_ratio: float = 0.2  # fraction of a pair's matches that are random
     wrong_pairs: int = 2
+    wrong_kind: str = "rotation"  # "rotation": a false pure rotation; "symmetric": the room turned 180° about its
+    # centre (a false motion with translation, verified "ok": the symmetric-room confusion of indoor SfM)
     max_pair_distance: float = 3.0  # metres; farther pairs are not matched (a matcher fails there)
     min_common: int = 30
     max_matches: int = 400
@@ -181,7 +183,10 @@ def make_database(path: str | Path, spec: SceneSpec) -> dict:
     far = [(i, j) for i in range(len(poses)) for j in range(i + 1, len(poses)) if (i, j) not in pair_matches]
     for n in rng.permutation(len(far))[: spec.wrong_pairs]:
         i, j = far[n]
-        pair_matches[(i, j)] = _wrong_matches(keypoints, i, j, width, rng)
+        if spec.wrong_kind == "symmetric":
+            pair_matches[(i, j)] = _symmetric_matches(keypoints, points, visible, index, poses, centres, i, j, spec, rng)
+        else:
+            pair_matches[(i, j)] = _wrong_matches(keypoints, i, j, width, rng)
         counts["wrong_pairs"] += 1
     path = Path(path)
     if path.exists():
@@ -227,6 +232,22 @@ def _wrong_matches(keypoints: list[np.ndarray], i: int, j: int, width: int, rng:
     start = len(keypoints[j])
     keypoints[j] = np.vstack([keypoints[j], uv])
     return np.stack([pick, start + np.arange(len(pick))], axis=1)
+
+
+def _symmetric_matches(keypoints: list[np.ndarray], points: np.ndarray, visible: np.ndarray, index: list[np.ndarray],
+                       poses: list[Pose], centres: np.ndarray, i: int, j: int, spec: SceneSpec,
+                       rng: np.random.Generator) -> np.ndarray:
+    """Matches of i's keypoints to new keypoints of j where j would see the room turned 180° about the vertical
+    axis through the walk's centre: geometrically consistent with a false motion *with* translation, so the
+    two-view check calls the pair "ok"; only the global structure (cycles, tracks) can reject it."""
+    ids = np.flatnonzero(visible[i])
+    ids = rng.choice(ids, min(200, len(ids)), replace=False)
+    centre = centres.mean(axis=0) * np.array([1.0, 0.0, 1.0])
+    turned = (points[ids] - centre) @ sphere.rotation_about_y(math.pi).T + centre
+    uv = _project(*poses[j], turned, spec.width, spec.pixel_noise, spec.noise, rng)
+    start = len(keypoints[j])
+    keypoints[j] = np.vstack([keypoints[j], uv])
+    return np.stack([index[i][ids], start + np.arange(len(ids))], axis=1)
 
 
 # --- running and scoring ---------------------------------------------------------------------------
@@ -336,6 +357,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="keypoint noise model: isotropic in ERP pixels or on the sphere (default %(default)s)")
     p.add_argument("--wrong-pairs", type=int, default=SceneSpec.wrong_pairs,
                    help="far pairs given consistent false matches (default %(default)s)")
+    p.add_argument("--wrong-kind", choices=("rotation", "symmetric"), default=SceneSpec.wrong_kind,
+                   help="false pairs as a pure rotation, or as the room turned 180° (a false motion with translation "
+                   "that two-view checks accept) (default %(default)s)")
     p.add_argument("--timing", type=int, default=0, metavar="N",
                    help="also time the gtsam mapper alone on an N-panorama hall (e.g. 100)")
     p.add_argument("--json", action="store_true", help="print one JSON document instead of the table")
@@ -350,7 +374,8 @@ def main(args: argparse.Namespace) -> int:
         for views in args.views:
             for seed in args.seeds:
                 spec = SceneSpec(layout=layout, num_views=views, seed=seed, outlier_ratio=args.outlier_ratio,
-                                 num_points=args.points, wrong_pairs=args.wrong_pairs, noise=args.noise)
+                                 num_points=args.points, wrong_pairs=args.wrong_pairs, noise=args.noise,
+                                 wrong_kind=args.wrong_kind)
                 rows.append(bench_scene(spec, mappers))
                 if not args.json and not getattr(args, "quiet", False):
                     print(format_table(rows[-1:]).split("\n", 1)[1], flush=True)

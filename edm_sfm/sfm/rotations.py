@@ -1,4 +1,5 @@
-"""Global rotation averaging on the view graph: Shonan averaging, then a robust (Huber) Rot3 refinement that
+"""Global rotation averaging on the view graph: Shonan averaging (or, when outliers keep its relaxation from
+certifying a solution, the chordal least-squares initialisation), then a robust (Huber) Rot3 refinement that
 drops the edges whose residual stays large.
 
 Rotations are returned as ``cam_from_world`` (R_i with ``x_i = R_i X + t_i``). GTSAM's relative rotation of a
@@ -37,6 +38,32 @@ def shonan_rotations(graph: ViewGraph, sigma_deg: float = 2.0) -> dict[int, np.n
     return {image_id: values.atRot3(k).matrix().T for image_id, k in index.items()}
 
 
+def chordal_rotations(graph: ViewGraph) -> dict[int, np.ndarray]:
+    """Chordal relaxation: least squares on ``R_j = R_ij R_i`` over the 3x3 matrices (the first node fixed to
+    the identity), each result projected onto SO(3). Linear, so it always answers; outliers bias it, which the
+    robust refinement then corrects."""
+    index = _index(graph)
+    n, first = len(index), min(index)
+    rows = []
+    for (i, j), edge in graph.edges.items():
+        block = np.zeros((3, 3 * n))
+        block[:, 3 * index[j]:3 * index[j] + 3] = np.eye(3)
+        block[:, 3 * index[i]:3 * index[i] + 3] -= edge.rotation
+        rows.append(block)
+    a = np.vstack(rows)
+    free = np.ones(3 * n, bool)
+    free[3 * index[first]:3 * index[first] + 3] = False
+    b = -a[:, ~free] @ np.eye(3)  # move the fixed identity to the right-hand side (one system per column)
+    x = np.zeros((3 * n, 3))
+    x[~free] = np.eye(3)
+    x[free] = np.linalg.lstsq(a[:, free], b, rcond=None)[0]
+    out = {}
+    for image_id, k in index.items():
+        u, _, vt = np.linalg.svd(x[3 * k:3 * k + 3])
+        out[image_id] = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+    return out
+
+
 def refine_rotations(graph: ViewGraph, initial: dict[int, np.ndarray], sigma_deg: float = 1.0,
                      huber_k: float = 1.345) -> dict[int, np.ndarray]:
     """Robust least squares (Huber on ``BetweenFactorRot3``) from ``initial``; the first node is fixed."""
@@ -68,8 +95,12 @@ def average_rotations(graph: ViewGraph, max_residual_deg: float = 5.0, rounds: i
     residual above ``max_residual_deg`` (and the nodes that lose their component). Returns
     ``(rotations cam_from_world, stats)``.
     """
-    stats = {"edges_in": len(graph.edges), "removed_rotation_outliers": 0}
-    rotations = shonan_rotations(graph)
+    stats = {"edges_in": len(graph.edges), "removed_rotation_outliers": 0, "initialisation": "shonan"}
+    try:
+        rotations = shonan_rotations(graph)
+    except RuntimeError as error:  # "did not converge for given max_p": the relaxation is not tight
+        log.info("Shonan averaging failed (%s); chordal initialisation instead", error)
+        rotations, stats["initialisation"] = chordal_rotations(graph), "chordal"
     for _ in range(rounds):
         rotations = refine_rotations(graph, rotations)
         residuals = edge_residuals_deg(graph, rotations)
