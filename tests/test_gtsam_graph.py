@@ -111,7 +111,7 @@ def test_largest_component():
     assert largest_component(graph) == {0, 1, 2}
 
 
-def test_tracks_union_find_drops_conflicts():
+def test_tracks_union_find_splits_conflicts():
     kps = {i: np.array([[10.0, 10.0], [50.0, 50.0], [90.0, 40.0]]) for i in range(3)}
     graph = ViewGraph({i: str(i) for i in range(3)}, {i: (200, 100) for i in range(3)}, kps)
     graph.edges[(0, 1)] = Edge(0, 1, np.eye(3), np.zeros(3), np.array([[0, 0], [1, 1]], np.uint32))
@@ -119,9 +119,12 @@ def test_tracks_union_find_drops_conflicts():
     # keypoints 0 of every image form a track; 1@0-1@1-2@2 is a track; add 2@2 - 0@0? no: make a conflict
     graph.edges[(0, 2)] = Edge(0, 2, np.eye(3), np.zeros(3), np.array([[2, 2]], np.uint32))
     tracks, stats = build_tracks(graph)
-    # {0@0, 0@1, 0@2} is consistent; {1@0, 1@1, 2@2, 2@0} holds two keypoints of image 0 -> dropped
-    assert tracks.num_tracks == 1 and stats["conflicting_tracks_dropped"] == 1
-    assert sorted(tracks.image.tolist()) == [0, 1, 2] and set(tracks.keypoint.tolist()) == {0}
+    # {0@0, 0@1, 0@2} is consistent; {1@0, 1@1, 2@2, 2@0} holds two keypoints of image 0: it is split, the
+    # match of the weakest pair (0, 2) giving way -> {1@0, 1@1, 2@2}, and 2@0 alone (no track)
+    assert tracks.num_tracks == 2 and stats["conflicting_components_split"] == 1
+    found = {tuple(sorted(zip(tracks.image[tracks.track == k].tolist(), tracks.keypoint[tracks.track == k].tolist())))
+             for k in range(2)}
+    assert found == {((0, 0), (1, 0), (2, 0)), ((0, 1), (1, 1), (2, 2))}
     assert np.allclose(np.linalg.norm(tracks.bearing, axis=1), 1.0)
 
 

@@ -49,8 +49,9 @@ class Tracks:
 def build_tracks(graph: ViewGraph, images: set[int] | None = None) -> tuple[Tracks, dict]:
     """Union-find (connected components) over the inlier matches of the graph's edges.
 
-    Components that hold two keypoints of one image are dropped (inconsistent matches). ``images`` restricts
-    to a node set. Returns the tracks (points NaN) and counts.
+    A component that holds two keypoints of one image (an outlier match chained two points together) is split
+    again by :func:`_split_conflicts`, so its consistent parts survive. ``images`` restricts to a node set.
+    Returns the tracks (points NaN) and counts.
     """
     images = set(graph.nodes()) if images is None else set(images)
     ids = sorted(images)
@@ -58,13 +59,15 @@ def build_tracks(graph: ViewGraph, images: set[int] | None = None) -> tuple[Trac
     for i in ids:
         offsets[i] = start
         start += len(graph.keypoints[i])
-    rows, cols = [], []
+    rows, cols, support = [], [], []
     for (i, j), edge in graph.edges.items():
         if i in images and j in images and len(edge.matches):
             rows.append(offsets[i] + edge.matches[:, 0].astype(np.int64))
             cols.append(offsets[j] + edge.matches[:, 1].astype(np.int64))
+            support.append(np.full(len(edge.matches), len(edge.matches)))
     rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
     cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+    support = np.concatenate(support) if support else np.zeros(0, np.int64)
     n = start
     adjacency = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
     _, labels = connected_components(adjacency, directed=False)
@@ -72,16 +75,18 @@ def build_tracks(graph: ViewGraph, images: set[int] | None = None) -> tuple[Trac
     node_kp = np.concatenate([np.arange(len(graph.keypoints[i])) for i in ids]).astype(np.int64) if ids else np.zeros(0, np.int64)
     matched = np.zeros(n, bool)
     matched[rows] = matched[cols] = True
+    # components with a repeated image are split again, conflict-free
+    stride = max(ids) + 1 if ids else 1
+    unique_pairs, counts = np.unique(labels[matched] * stride + node_image[matched], return_counts=True)
+    conflicted = np.zeros(labels.max() + 1 if n else 0, bool)
+    conflicted[unique_pairs[counts > 1] // stride] = True
+    if conflicted.any():
+        labels = _split_conflicts(labels, conflicted, rows, cols, support, node_image)
     comp = labels[matched]
     img = node_image[matched]
     kp = node_kp[matched]
-    # drop components with a repeated image, and singletons
     size = np.bincount(comp)
-    pair_key = comp * (max(ids) + 1 if ids else 1) + img
-    unique_pairs, counts = np.unique(pair_key, return_counts=True)
-    conflicted = np.zeros(len(size), bool)
-    conflicted[(unique_pairs[counts > 1] // (max(ids) + 1 if ids else 1))] = True
-    keep = ~conflicted[comp] & (size[comp] >= 2)
+    keep = size[comp] >= 2  # no singletons
     comp, img, kp = comp[keep], img[keep], kp[keep]
     _, track = np.unique(comp, return_inverse=True)
     bearings = np.zeros((len(track), 3))
@@ -94,8 +99,44 @@ def build_tracks(graph: ViewGraph, images: set[int] | None = None) -> tuple[Trac
     num = int(track.max()) + 1 if len(track) else 0
     tracks = Tracks(track[order], img[order], kp[order], bearings[order], np.ones(len(track), bool),
                     np.full((num, 3), np.nan))
-    return tracks, {"tracks": num, "conflicting_tracks_dropped": int(conflicted.sum()),
+    return tracks, {"tracks": num, "conflicting_components_split": int(conflicted.sum()),
                     "observations": int(len(track))}
+
+
+def _split_conflicts(labels: np.ndarray, conflicted: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                     support: np.ndarray, node_image: np.ndarray) -> np.ndarray:
+    """Relabel the nodes of ``conflicted`` components: a greedy union-find over their matches, the matches of
+    well-supported pairs first, that refuses any union putting two keypoints of one image in a track."""
+    inside = conflicted[labels[rows]]
+    order = np.argsort(-support[inside], kind="stable")
+    a, b = rows[inside][order], cols[inside][order]
+    parent: dict[int, int] = {}
+    seen: dict[int, set[int]] = {}
+
+    def root(x: int) -> int:
+        while parent.get(x, x) != x:
+            parent[x] = parent.get(parent[x], parent[x])
+            x = parent[x]
+        return x
+
+    for x, y in zip(a.tolist(), b.tolist()):
+        rx, ry = root(x), root(y)
+        if rx == ry:
+            continue
+        sx, sy = seen.get(rx, {int(node_image[rx])}), seen.get(ry, {int(node_image[ry])})
+        if sx & sy:
+            continue  # would repeat an image: this match is the weaker, conflicting one
+        if len(sx) < len(sy):
+            rx, ry, sx, sy = ry, rx, sy, sx
+        parent[ry] = rx
+        seen[rx] = sx | sy
+        seen.pop(ry, None)
+    out = labels.copy()
+    nodes = np.flatnonzero(conflicted[labels])
+    roots = np.array([root(int(x)) for x in nodes.tolist()], np.int64)
+    _, fresh = np.unique(roots, return_inverse=True)
+    out[nodes] = labels.max() + 1 + fresh
+    return out
 
 
 def _pose_arrays(poses: Poses, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
