@@ -15,6 +15,8 @@ def test_surface_metrics_on_a_cube(tmp_path):
     half = on_surface[on_surface[:, 2] < 0.5]  # only part of the cube is covered
     partial = surface_metrics(half, tmp_path / "box.ply", samples=20_000)
     assert 0.3 < partial["completeness"] < 0.7
+    seen = surface_metrics(half, tmp_path / "box.ply", samples=20_000, centres=np.array([[0.5, 0.5, -2.0]]))
+    assert 0.1 < seen["visible_fraction"] < 0.25 and seen["completeness_visible"] > 0.99  # one face is seen
     lifted = surface_metrics(np.array([[0.5, 0.5, 1.02]]), tmp_path / "box.ply", samples=1000)
     assert abs(lifted["accuracy_median_m"] - 0.02) < 1e-5 and lifted["points"] == 1
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import shutil
 from pathlib import Path
 
 import cv2
@@ -30,9 +31,15 @@ from ..images import read_rgb
 COMPLETENESS_RADIUS_M = 0.05
 
 
-def surface_metrics(points: np.ndarray, mesh_path: Path, samples: int = 200_000) -> dict:
-    """Accuracy of ``points`` (N, 3, true frame) against a mesh and the completeness of the mesh."""
+def surface_metrics(points: np.ndarray, mesh_path: Path, samples: int = 200_000,
+                    centres: np.ndarray | None = None) -> dict:
+    """Accuracy of ``points`` (N, 3, true frame) against a mesh and the completeness of the mesh.
+
+    With camera ``centres`` (true frame) also ``completeness_visible``: the completeness of the part of the
+    surface that at least one camera sees (under furniture or behind it nothing can be reconstructed), and
+    ``visible_fraction``, that part's share of the surface."""
     import open3d as o3d
+
     mesh = o3d.io.read_triangle_mesh(str(mesh_path))
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
@@ -40,12 +47,31 @@ def surface_metrics(points: np.ndarray, mesh_path: Path, samples: int = 200_000)
     surface = mesh.sample_points_uniformly(samples)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
     gap = np.asarray(surface.compute_point_cloud_distance(cloud)) if len(points) else np.full(samples, np.inf)
-    return {
+    out = {
         "points": int(len(points)),
         "accuracy_median_m": float(np.median(distance)) if len(points) else float("nan"),
         "accuracy_p90_m": float(np.quantile(distance, 0.9)) if len(points) else float("nan"),
         "completeness": float(np.mean(gap < COMPLETENESS_RADIUS_M)),
     }
+    if centres is not None:
+        visible = _seen_from(scene, np.asarray(surface.points), centres)
+        out["visible_fraction"] = float(visible.mean())
+        out["completeness_visible"] = float(np.mean(gap[visible] < COMPLETENESS_RADIUS_M)) if visible.any() else 0.0
+    return out
+
+
+def _seen_from(scene, samples: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """(N,) bool: the sample is the first surface hit from at least one of the ``centres``."""
+    import open3d as o3d
+
+    seen = np.zeros(len(samples), bool)
+    for centre in centres:
+        rays = samples - centre
+        dist = np.linalg.norm(rays, axis=1)
+        query = np.concatenate([np.broadcast_to(centre, rays.shape), rays / dist[:, None]], 1).astype(np.float32)
+        hit = scene.cast_rays(o3d.core.Tensor(query))["t_hit"].numpy()
+        seen |= np.abs(hit - dist) < 0.01 + 1e-3 * dist
+    return seen
 
 
 def depth_absrel(depth_dir: Path, truth_dir: Path, scale: float) -> float:
@@ -87,7 +113,8 @@ class GroundTruthMatcher:
         return flow, certain.astype(np.float32)
 
 
-def run_dense_bench(work: Path, weights: Path | None, progress: bool = False, matcher: str = "edm") -> dict:
+def run_dense_bench(work: Path, weights: Path | None, progress: bool = False, matcher: str = "edm",
+                    partners: int | None = None) -> dict:
     """Sample -> SIFT reconstruction -> dense (EDM, or the true matches with ``matcher="oracle"``) -> metrics
     for the dense and the sparse points."""
     import open3d as o3d
@@ -106,35 +133,38 @@ def run_dense_bench(work: Path, weights: Path | None, progress: bool = False, ma
     truth = np.array([camera_center(*sample["poses"][n]) for n in names])
     scale, rotation, translation = align_sim3(estimated, truth)
 
-    dense_options = DenseOptions()
+    dense_options = DenseOptions() if partners is None else DenseOptions(partners=partners)
     if matcher == "oracle":
         dense_matcher = GroundTruthMatcher(sample, dense_options.width)
-        out = work / "oracle"  # its own dense folder (dense outputs resume), the same SIFT model
+        out = work / "oracle"  # the same SIFT model, its own dense folder
         (out / "sparse" / "0").mkdir(parents=True, exist_ok=True)
         model.write(str(out / "sparse" / "0"))
     else:
         dense_matcher = load_matcher("edm", sample="dense", **({"weights": weights} if weights else {}))
+    shutil.rmtree(out / "dense", ignore_errors=True)  # a measurement starts afresh (dense outputs resume)
     dense = dense_reconstruct(out, sample["out_dir"] / "images", dense_matcher, dense_options, progress=progress)
     cloud = o3d.io.read_point_cloud(str(out / "dense" / "points.ply"))
     dense_points = apply_sim3(np.asarray(cloud.points), scale, rotation, translation)
     sparse_points = apply_sim3(points_arrays(model)[0], scale, rotation, translation)
     return {
-        **surface_metrics(dense_points, sample["out_dir"] / "scene.ply"),
+        **surface_metrics(dense_points, sample["out_dir"] / "scene.ply", centres=truth),
         "depth_absrel": depth_absrel(out / "dense" / "depth", sample["out_dir"] / "depth", scale),
         "points_per_minute": dense["points_per_minute"],
         "dense_seconds": sum(dense["timings_s"].values()),
-        "sparse": surface_metrics(sparse_points, sample["out_dir"] / "scene.ply"),
+        "sparse": surface_metrics(sparse_points, sample["out_dir"] / "scene.ply", centres=truth),
         "matcher": matcher,
     }
 
 
 def format_table(result: dict) -> str:
     rows = [(f"dense ({result.get('matcher', 'edm')})", result), ("sparse (SIFT + COLMAP)", result["sparse"])]
-    lines = [f"{'points':<24} {'count':>9} {'acc. median':>12} {'acc. p90':>10} {'completeness @5cm':>18}"]
+    lines = [f"{'points':<24} {'count':>9} {'acc. median':>12} {'acc. p90':>10} {'complete @5cm':>14} "
+             f"{'of visible':>11}"]
     for label, r in rows:
         lines.append(f"{label:<24} {r['points']:>9} {r['accuracy_median_m']:>11.4f}m {r['accuracy_p90_m']:>9.4f}m "
-                     f"{r['completeness']:>18.3f}")
-    lines.append(f"depth AbsRel {result['depth_absrel']:.4f} | {result['points_per_minute']:.0f} points per minute")
+                     f"{r['completeness']:>14.3f} {r.get('completeness_visible', float('nan')):>11.3f}")
+    lines.append(f"depth AbsRel {result['depth_absrel']:.4f} | {result['points_per_minute']:.0f} points per minute | "
+                 f"{result.get('visible_fraction', float('nan')):.3f} of the true surface is seen by a camera")
     return "\n".join(lines)
 
 
@@ -149,13 +179,15 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--matcher", choices=("edm", "oracle"), default="edm",
                    help="oracle: the true correspondences instead of EDM, the dense stage's own ceiling "
                    "(default %(default)s)")
+    p.add_argument("--partners", type=int, default=None, help="pairs per panorama (default: the dense default)")
     p.add_argument("--json", action="store_true", help="end with one JSON line")
     p.set_defaults(func=_cmd_dense)
     return p
 
 
 def _cmd_dense(args: argparse.Namespace) -> int:
-    result = run_dense_bench(args.work, args.weights, progress=not args.quiet, matcher=args.matcher)
+    result = run_dense_bench(args.work, args.weights, progress=not args.quiet, matcher=args.matcher,
+                             partners=args.partners)
     print(format_table(result))
     if args.json:
         print(json.dumps(result))
