@@ -114,3 +114,13 @@ def test_edm_matcher_protocol_and_upsampling():
 def test_edm_matcher_needs_weights(tmp_path):
     with pytest.raises(InputError):
         EdmMatcher(weights=tmp_path / "missing.safetensors")
+
+
+def test_speed_benchmark_reports_pairs_per_second_for_batches():
+    from edm_sfm.matching.edm.benchmark import seconds_per_pair
+
+    single = seconds_per_pair(size=(128, 64), threads=1, repeats=1)
+    batched = seconds_per_pair(size=(128, 64), threads=1, repeats=1, batch=2)
+    assert single["batch"] == 1 and batched["batch"] == 2
+    for r in (single, batched):
+        assert r["median_s"] > 0 and abs(r["pairs_per_s"] * r["median_s"] - 1.0) < 1e-9

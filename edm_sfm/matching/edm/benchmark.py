@@ -1,7 +1,9 @@
 """Seconds per pair of the EDM matcher: ``python -m edm_sfm.matching.edm.benchmark [--threads 2]``.
 
 Times ``EdmMatcher.match`` (resize, network, sampling) on random 640x320 panoramas after a warm-up;
-without ``--weights`` the network is randomly initialised (the same cost as trained weights).
+without ``--weights`` the network is randomly initialised (the same cost as trained weights). ``--batch N``
+(N > 1) times ``match_batch`` on N pairs instead (the warps only) and reports pairs per second, the figure
+for a GPU: ``--device cuda --batch 8``.
 """
 
 from __future__ import annotations
@@ -18,8 +20,9 @@ from .model import CONFIGS, EDM, count_parameters
 
 
 def seconds_per_pair(config: str = "small", weights: str | None = None, size: tuple[int, int] = (640, 320),
-                     threads: int | None = 2, repeats: int = 5, device: str = "cpu") -> dict:
-    """Median and minimum seconds of one ``match`` call over ``repeats`` runs (after one warm-up)."""
+                     threads: int | None = 2, repeats: int = 5, device: str = "cpu", batch: int = 1) -> dict:
+    """Median and minimum seconds per pair over ``repeats`` runs (after one warm-up) of one ``match`` call, or
+    with ``batch`` > 1 of one ``match_batch`` call on ``batch`` pairs (divided by ``batch``)."""
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(0)
@@ -27,17 +30,25 @@ def seconds_per_pair(config: str = "small", weights: str | None = None, size: tu
                else EdmMatcher(model=EDM(CONFIGS[config]), device=device, size=size))
     rng = np.random.default_rng(0)
     a, b = (rng.integers(0, 255, (size[1], size[0], 3), dtype=np.uint8) for _ in range(2))
-    matcher.match(a, b)
+
+    def run() -> None:
+        if batch > 1:
+            matcher.match_batch([(a, b)] * batch)
+        else:
+            matcher.match(a, b)
+
+    run()
     times = []
     for _ in range(repeats):
         started = time.perf_counter()
-        matcher.match(a, b)
+        run()
         if matcher.device.type == "cuda":
             torch.cuda.synchronize()
-        times.append(time.perf_counter() - started)
+        times.append((time.perf_counter() - started) / batch)
     return {"config": matcher.model.config.name, "parameters": count_parameters(matcher.model),
             "size": list(size), "threads": torch.get_num_threads(), "device": str(matcher.device),
-            "median_s": statistics.median(times), "min_s": min(times)}
+            "batch": batch, "median_s": statistics.median(times), "min_s": min(times),
+            "pairs_per_s": 1.0 / statistics.median(times)}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -48,11 +59,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--batch", type=int, default=1, help="pairs per forward pass (match_batch when > 1)")
     args = p.parse_args(argv)
-    r = seconds_per_pair(args.config, args.weights, tuple(args.size), args.threads, args.repeats, args.device)
+    r = seconds_per_pair(args.config, args.weights, tuple(args.size), args.threads, args.repeats, args.device,
+                         args.batch)
     print(f"EDM {r['config']} ({r['parameters'] / 1e6:.2f} M parameters), {r['size'][0]}x{r['size'][1]}, "
-          f"{r['threads']} threads on {r['device']}: {r['median_s']:.3f} s per pair (median of {args.repeats}; "
-          f"min {r['min_s']:.3f} s)")
+          f"{r['threads']} threads on {r['device']}, batch {r['batch']}: {r['median_s']:.3f} s per pair, "
+          f"{r['pairs_per_s']:.2f} pairs/s (median of {args.repeats}; min {r['min_s']:.3f} s)")
 
 
 if __name__ == "__main__":
