@@ -85,6 +85,8 @@ def test_checkpoint_resume_continues_identically(tmp_path):
     data = [roll_item(32, 0), roll_item(64, 1), roll_item(96, 2)]
     straight = train(_config(tmp_path / "a", 4), data, progress=False)
     train(_config(tmp_path / "b", 2), data, progress=False)
+    with (tmp_path / "b" / "log.csv").open("a") as f:  # as if an interrupted run had logged past its checkpoint
+        f.write("3,9.0\n")
     resumed = train(_config(tmp_path / "b", 4), data, resume=True, progress=False)
     assert resumed["start_step"] == 2 and straight["steps"] == resumed["steps"] == 4
     a, b = load_model(tmp_path / "a" / "model.safetensors"), load_model(tmp_path / "b" / "model.safetensors")

@@ -103,11 +103,19 @@ def load_checkpoint(path: Path, model: EDM, optimizer: torch.optim.Optimizer) ->
 
 
 class _Log:
-    def __init__(self, path: Path, fmt: str, append: bool) -> None:
+    """CSV or JSON-lines log; a resumed run keeps the rows up to its checkpoint's step (later rows were
+    written by the interrupted run after its last checkpoint and are about to be redone)."""
+
+    def __init__(self, path: Path, fmt: str, resume_step: int) -> None:
         self.path, self.fmt = path, fmt
         self.fields: list[str] | None = None
-        if not append and path.exists():
+        if path.exists() and not resume_step:
             path.unlink()
+        elif path.exists():
+            lines = path.read_text().splitlines(keepends=True)
+            step = (lambda line: json.loads(line)["step"]) if fmt == "json" else (lambda line: int(line.split(",")[0]))
+            head = [] if fmt == "json" else lines[:1]
+            path.write_text("".join(head + [line for line in lines[len(head):] if step(line) <= resume_step]))
 
     def write(self, row: dict) -> None:
         if self.fmt == "json":
@@ -142,7 +150,7 @@ def train(config: TrainConfig, dataset: Dataset, resume: bool = False, progress:
     scaler = torch.amp.GradScaler("cuda", enabled=config.amp == "fp16" and config.device.startswith("cuda"))
     ckpt = out / "checkpoints" / "last.pt"
     start = load_checkpoint(ckpt, model, optimizer) if resume and ckpt.exists() else 0
-    log = _Log(out / ("log.jsonl" if config.log_format == "json" else "log.csv"), config.log_format, start > 0)
+    log = _Log(out / ("log.jsonl" if config.log_format == "json" else "log.csv"), config.log_format, start)
     data = _Augmented(dataset, config.seed, config.roll_augment)
     sampler = [[(i, step, slot) for slot, i in enumerate(batch)]
                for step, batch in zip(range(start, config.steps),
