@@ -24,7 +24,7 @@ import pycolmap
 
 from ..colmap.mapping import points_arrays, registered_poses
 from ..data.correspondence import gt_warp
-from ..data.synthetic import make_sample
+from ..data.synthetic import first_surface, make_sample
 from ..evaluation import align_sim3, apply_sim3, camera_center
 from ..images import read_rgb
 
@@ -54,24 +54,11 @@ def surface_metrics(points: np.ndarray, mesh_path: Path, samples: int = 200_000,
         "completeness": float(np.mean(gap < COMPLETENESS_RADIUS_M)),
     }
     if centres is not None:
-        visible = _seen_from(scene, np.asarray(surface.points), centres)
+        samples = np.asarray(surface.points)
+        visible = np.any([first_surface(scene, c, samples) for c in centres], axis=0)
         out["visible_fraction"] = float(visible.mean())
         out["completeness_visible"] = float(np.mean(gap[visible] < COMPLETENESS_RADIUS_M)) if visible.any() else 0.0
     return out
-
-
-def _seen_from(scene, samples: np.ndarray, centres: np.ndarray) -> np.ndarray:
-    """(N,) bool: the sample is the first surface hit from at least one of the ``centres``."""
-    import open3d as o3d
-
-    seen = np.zeros(len(samples), bool)
-    for centre in centres:
-        rays = samples - centre
-        dist = np.linalg.norm(rays, axis=1)
-        query = np.concatenate([np.broadcast_to(centre, rays.shape), rays / dist[:, None]], 1).astype(np.float32)
-        hit = scene.cast_rays(o3d.core.Tensor(query))["t_hit"].numpy()
-        seen |= np.abs(hit - dist) < 0.01 + 1e-3 * dist
-    return seen
 
 
 def depth_absrel(depth_dir: Path, truth_dir: Path, scale: float) -> float:

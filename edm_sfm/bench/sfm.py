@@ -25,7 +25,7 @@ import pycolmap
 
 from edm_sfm import sphere
 from edm_sfm.colmap import ErpDatabase, PairGeometry, run_mapper
-from edm_sfm.data.synthetic import Scene, box, room, sample_scene, sample_trajectory
+from edm_sfm.data.synthetic import Scene, box, first_surface, room, sample_scene, sample_trajectory
 from edm_sfm.evaluation import evaluate_poses
 from edm_sfm.geometry import relative_pose
 
@@ -120,17 +120,8 @@ def surface_points(scene: Scene, count: int, rng: np.random.Generator) -> np.nda
 
 def visibility(scene: Scene, poses: list[Pose], points: np.ndarray) -> np.ndarray:
     """(V, N) bool: the point is the first surface hit on the ray from the camera centre."""
-    import open3d as o3d
-
-    out = np.zeros((len(poses), len(points)), bool)
-    for k, (R, t) in enumerate(poses):
-        centre = -R.T @ t
-        d = points - centre
-        dist = np.linalg.norm(d, axis=1)
-        rays = np.concatenate([np.broadcast_to(centre, d.shape), d / dist[:, None]], axis=1).astype(np.float32)
-        hit = scene.raycaster().cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
-        out[k] = np.abs(hit - dist) < 0.01 + 1e-3 * dist
-    return out
+    raycaster = scene.raycaster()
+    return np.stack([first_surface(raycaster, -R.T @ t, points) for R, t in poses])
 
 
 # --- the database --------------------------------------------------------------------------------

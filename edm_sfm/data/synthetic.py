@@ -291,6 +291,18 @@ def _bearings(width: int, height: int) -> np.ndarray:
     return grid
 
 
+def first_surface(raycaster, centre: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N,) bool: each world point is the first surface that ``raycaster`` (an open3d ``RaycastingScene``) hits
+    on the ray from ``centre`` to it, within 1 cm + 0.1 % of its distance (visibility from a camera centre)."""
+    import open3d as o3d
+
+    d = points - centre
+    dist = np.linalg.norm(d, axis=1)
+    rays = np.concatenate([np.broadcast_to(centre, d.shape), d / dist[:, None]], axis=1).astype(np.float32)
+    hit = raycaster.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+    return np.abs(hit - dist) < 0.01 + 1e-3 * dist
+
+
 def cast_rays_world(scene: Scene, cam_from_world_R: np.ndarray, cam_from_world_t: np.ndarray,
                     bearings: np.ndarray) -> dict[str, np.ndarray]:
     """Cast rays along camera-frame unit ``bearings`` (..., 3). Returns world ``origin`` (3,), ``dirs`` (..., 3)

@@ -13,7 +13,7 @@ EPILOG = """examples:
   edm-sfm train data/matterport runs/paper --model paper --device cuda --amp bf16 --steps 300000
   edm-sfm train data/synthetic runs/small --resume          continue from runs/small/checkpoints/last.pt
   edm-sfm train data/synthetic runs/v1 --init runs/small/model.safetensors --min-stride 4
-                                   fine-tune from a model, training strides 32..4 only (about 4x faster)"""
+                                   fine-tune from a model, training strides 32..4 only (about 3x faster a step)"""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -66,8 +66,6 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    if args.init not in ("scratch", "xfeat") and not Path(args.init).is_file():
-        raise InputError(f"--init {args.init}: not 'scratch', 'xfeat' or an existing .safetensors file")
     if args.size[0] % 32 or args.size[1] % 32:
         raise InputError(f"--size {args.size[0]} {args.size[1]}: both must be multiples of 32")
     try:

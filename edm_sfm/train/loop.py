@@ -14,6 +14,7 @@ from typing import Iterable, Sequence
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from ..errors import InputError
 from ..matching.edm.model import CONFIGS, EDM, normalise_images, save_weights
 from ..sphere import angle_between, grid_to_bearing
 from .augment import random_roll
@@ -45,10 +46,10 @@ def _load_init(model: EDM, path: Path) -> None:
     from ..matching.edm.model import load_model
 
     if not path.is_file():
-        raise ValueError(f"--init {path}: not 'scratch', 'xfeat' or an existing .safetensors file")
+        raise InputError(f"--init {path}: not 'scratch', 'xfeat' or an existing .safetensors file")
     source = load_model(path)
     if source.config.name != model.config.name:
-        raise ValueError(f"--init {path} holds a {source.config.name!r} model, not {model.config.name!r}")
+        raise InputError(f"--init {path} holds a {source.config.name!r} model, not {model.config.name!r}")
     model.load_state_dict(source.state_dict())
 
 
@@ -144,8 +145,8 @@ def train(config: TrainConfig, dataset: Dataset, resume: bool = False, progress:
     from tqdm import tqdm
 
     out = Path(config.out)
+    model = build_model(config)  # first: a bad --init stops before anything is written
     out.mkdir(parents=True, exist_ok=True)
-    model = build_model(config)
     optimizer = build_optimizer(model, config)
     scaler = torch.amp.GradScaler("cuda", enabled=config.amp == "fp16" and config.device.startswith("cuda"))
     ckpt = out / "checkpoints" / "last.pt"

@@ -105,7 +105,7 @@ class EDM(nn.Module):
         """Predictions per stride: ``bearing`` (2B, 3, h, w) unit vectors in the other image, ``logit``
         (2B, 1, h, w) certainty logits, and at fine strides ``grid`` (2B, h, w, 2).
 
-        ``min_stride`` stops after that stride (training the coarse stages first is ~4x faster without the
+        ``min_stride`` stops after that stride (training the coarse stages first is ~3x faster without the
         stride-2 and stride-1 refiners, which cost most of the time at full resolution)."""
         b = image_a.shape[0]
         feats = self.encoder(torch.cat([image_a, image_b]))
