@@ -188,3 +188,42 @@ def test_cosine_schedule_decays_to_five_percent():
     assert lr_factor(0, config) == pytest.approx(1.0) and lr_factor(100, config) == pytest.approx(0.05)
     assert lr_factor(50, config) == pytest.approx(0.525)
     assert lr_factor(77, TrainConfig(out="")) == 1.0
+
+
+def test_robust_regression_weights_every_cell_alike():
+    """The robust loss grows linearly with the angle (1 - cos grows quadratically), is zero when exact."""
+    item = roll_item()
+    flow, certainty = item["flow_a"][None], item["certainty_a"][None]
+    exact, _ = edm_loss(perfect_preds(flow, certainty, (4,)), flow, certainty, lam=0.0, regression="robust")
+    assert abs(float(exact)) < 1e-5
+    values = {}
+    for angle in (0.01, 0.04):  # radians: turn every predicted bearing about the vertical axis
+        preds = perfect_preds(flow, certainty, (4,))
+        b = preds[4]["bearing"]
+        c, s = math.cos(angle), math.sin(angle)
+        preds[4]["bearing"] = torch.stack([c * b[:, 0] + s * b[:, 2], b[:, 1], -s * b[:, 0] + c * b[:, 2]], 1)
+        values[angle] = {r: float(edm_loss(preds, flow, certainty, lam=0.0, regression=r)[0])
+                         for r in ("paper", "robust")}
+    assert values[0.04]["paper"] / values[0.01]["paper"] == pytest.approx(16, rel=0.1)
+    assert values[0.04]["robust"] / values[0.01]["robust"] == pytest.approx(4, rel=0.15)
+    with pytest.raises(ValueError, match="regression"):
+        edm_loss(perfect_preds(flow, certainty, (4,)), flow, certainty, regression="l2")
+
+
+def test_train_strides_freezes_everything_else(tmp_path):
+    """--train-strides 2,1: only those refiners (and projections) change; frozen BatchNorm statistics too."""
+    data = [roll_item(32, 0), roll_item(64, 1)]
+    train(_config(tmp_path / "base", 1), data, progress=False)
+    base = load_model(tmp_path / "base" / "model.safetensors")
+    config = _config(tmp_path / "fine", 2, init=str(tmp_path / "base" / "model.safetensors"),
+                     train_strides=[2, 1], regression="robust")
+    train(config, data, progress=False)
+    fine = load_model(tmp_path / "fine" / "model.safetensors")
+    before, after = base.state_dict(), fine.state_dict()
+    trained = ("refiner.2.", "refiner.1.", "proj.2.", "proj.1.")
+    assert all(torch.equal(before[k], after[k]) for k in before if not k.startswith(trained))
+    assert not all(torch.equal(before[k], after[k]) for k in before if k.startswith("refiner.1."))
+    columns = (tmp_path / "fine" / "log.csv").read_text().splitlines()[0].split(",")
+    assert "reg1" in columns and "reg2" in columns and "reg4" not in columns
+    with pytest.raises(ValueError, match="no stride 3"):
+        train(_config(tmp_path / "bad", 1, train_strides=[3]), data, progress=False)

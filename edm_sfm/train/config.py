@@ -31,6 +31,10 @@ class TrainConfig:
     grad_clip: float = 1.0
     lr_schedule: str = "constant"  # "constant" | "cosine" (to 5 % of the learning rates at ``steps``)
     min_stride: int = 1  # train the strides >= this only (the finer refiners are left as they are)
+    # train only the heads of these strides (their projection and decoder or refiner); the encoder and every
+    # other head are frozen (eval mode, no gradients, so the backward pass is short). None: train everything
+    train_strides: list[int] | None = None
+    regression: str = "paper"  # "paper": 1 - cos at every stride | "robust": chord distance, see loss.py
     time_limit_s: float | None = None  # stop (with a checkpoint) after this many seconds
     extra: dict = field(default_factory=dict)
 

@@ -38,6 +38,10 @@ def build_model(config: TrainConfig) -> EDM:
         load_xfeat_backbone(model.encoder, config.xfeat_weights)
     elif config.init != "scratch":
         _load_init(model, Path(config.init))
+    try:
+        frozen_modules(model, config)  # a stride the network lacks stops here, before anything is written
+    except ValueError as error:
+        raise InputError(f"--train-strides: {error}") from error
     return model.to(config.device)
 
 
@@ -53,10 +57,31 @@ def _load_init(model: EDM, path: Path) -> None:
     model.load_state_dict(source.state_dict())
 
 
+def frozen_modules(model: EDM, config: TrainConfig) -> list[torch.nn.Module]:
+    """The modules ``config.train_strides`` leaves untrained: the encoder and the other strides' heads."""
+    if config.train_strides is None:
+        return []
+    trained = {id(m) for s in config.train_strides for m in model.stride_modules(s)}
+    strides = model.config.coarse_strides + model.config.fine_strides
+    return [model.encoder] + [m for s in strides for m in model.stride_modules(s) if id(m) not in trained]
+
+
 def build_optimizer(model: EDM, config: TrainConfig) -> torch.optim.AdamW:
-    groups = [{"params": model.encoder_parameters(), "lr": config.lr_encoder},
-              {"params": model.head_parameters(), "lr": config.lr}]
+    """AdamW over the trained parameters: the encoder at ``lr_encoder``, the heads at ``lr``; frozen
+    modules (``train_strides``) get ``requires_grad=False`` and no optimizer state."""
+    for module in frozen_modules(model, config):
+        module.requires_grad_(False)
+    groups = [{"params": [p for p in params if p.requires_grad], "lr": lr}
+              for params, lr in ((model.encoder_parameters(), config.lr_encoder),
+                                 (model.head_parameters(), config.lr))]
     return torch.optim.AdamW(groups, weight_decay=config.weight_decay)
+
+
+def _set_train_mode(model: EDM, config: TrainConfig) -> None:
+    """Train mode, except the frozen modules (their BatchNorm statistics stay as loaded)."""
+    model.train()
+    for module in frozen_modules(model, config):
+        module.eval()
 
 
 def _batches(n: int, batch_size: int, seed: int, start_step: int, steps: int) -> Iterable[list[int]]:
@@ -157,16 +182,19 @@ def train(config: TrainConfig, dataset: Dataset, resume: bool = False, progress:
                for step, batch in zip(range(start, config.steps),
                                       _batches(len(dataset), config.batch_size, config.seed, start, config.steps))]
     loader = DataLoader(data, batch_sampler=sampler, collate_fn=collate, num_workers=config.workers)
-    model.train()
+    _set_train_mode(model, config)
+    min_stride = min(config.train_strides) if config.train_strides else config.min_stride
     bar = tqdm(total=config.steps, initial=start, disable=not progress, unit="step", dynamic_ncols=True)
     started, pairs, loss_value, step = time.perf_counter(), 0, float("nan"), start
     for step, batch in enumerate(loader, start=start + 1):
         batch = {k: v.to(config.device) for k, v in batch.items()}
         with _autocast(config):
-            preds = model(normalise_images(batch["image_a"]), normalise_images(batch["image_b"]), config.min_stride)
+            preds = model(normalise_images(batch["image_a"]), normalise_images(batch["image_b"]), min_stride)
+        if config.train_strides:
+            preds = {s: p for s, p in preds.items() if s in config.train_strides}
         flow = torch.cat([batch["flow_a"], batch["flow_b"]])
         certainty = torch.cat([batch["certainty_a"], batch["certainty_b"]])
-        loss, parts = edm_loss(preds, flow, certainty, config.lam)
+        loss, parts = edm_loss(preds, flow, certainty, config.lam, config.regression)
         for group, base in zip(optimizer.param_groups, (config.lr_encoder, config.lr)):
             group["lr"] = base * lr_factor(step, config)
         optimizer.zero_grad(set_to_none=True)

@@ -1,4 +1,9 @@
-"""EDM's loss: at every stride Σ c_gt (1 − cos∠(S_gt, Ŝ)) / Σ c_gt + λ BCE(ĉ, c_gt), λ = 0.01."""
+"""EDM's loss: at every stride Σ c_gt (1 − cos∠(S_gt, Ŝ)) / Σ c_gt + λ BCE(ĉ, c_gt), λ = 0.01.
+
+``regression="robust"`` replaces 1 − cos θ (≈ θ²/2: a cell's gradient grows with its error, so the few cells
+that the coarse stage got wrong, far beyond a refiner's correlation window, dominate a fine stride's loss)
+by the chord |Ŝ − S_gt| = 2 sin(θ/2) ≈ θ, Charbonnier-smoothed: an end-point error on the sphere, as DKM's
+regression, where every cell pulls with the same strength. A deviation from the paper, off by default."""
 
 from __future__ import annotations
 
@@ -23,20 +28,31 @@ def downsample_gt(flow: torch.Tensor, certainty: torch.Tensor, stride: int) -> t
     return F.normalize(bearings, dim=1, eps=1e-6), valid
 
 
+ROBUST_EPS = 1e-3  # radians (0.06°): the Charbonnier smoothing of the robust regression
+
+
 def edm_loss(preds: dict[int, dict[str, torch.Tensor]], flow: torch.Tensor, certainty: torch.Tensor,
-             lam: float = 0.01) -> tuple[torch.Tensor, dict[str, float]]:
+             lam: float = 0.01, regression: str = "paper") -> tuple[torch.Tensor, dict[str, float]]:
     """Total loss over the strides of ``preds`` (from :meth:`EDM.forward`) and its parts for logging.
 
-    ``flow``/``certainty`` are the GT of the prediction's batch (for a symmetric forward: [A→B; B→A]).
+    ``flow``/``certainty`` are the GT of the prediction's batch (for a symmetric forward: [A→B; B→A]);
+    ``regression`` is "paper" (1 − cos) or "robust" (smoothed chord distance).
     """
+    if regression not in ("paper", "robust"):
+        raise ValueError(f"unknown regression loss {regression!r}")
     total = flow.new_zeros(())
     parts: dict[str, float] = {}
     for stride, pred in preds.items():
         target, valid = downsample_gt(flow, certainty, stride)
-        cos = (pred["bearing"].float() * target).sum(1, keepdim=True)
-        regression = ((1.0 - cos) * valid).sum() / valid.sum().clamp(min=1.0)
+        bearing = pred["bearing"].float()
+        if regression == "paper":
+            per_cell = 1.0 - (bearing * target).sum(1, keepdim=True)
+        else:
+            chord2 = ((bearing - target) ** 2).sum(1, keepdim=True)
+            per_cell = torch.sqrt(chord2 + ROBUST_EPS ** 2) - ROBUST_EPS
+        reg = (per_cell * valid).sum() / valid.sum().clamp(min=1.0)
         bce = F.binary_cross_entropy_with_logits(pred["logit"].float(), valid)
-        total = total + regression + lam * bce
-        parts[f"reg{stride}"] = float(regression.detach())
+        total = total + reg + lam * bce
+        parts[f"reg{stride}"] = float(reg.detach())
         parts[f"bce{stride}"] = float(bce.detach())
     return total, parts

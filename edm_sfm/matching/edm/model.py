@@ -96,6 +96,16 @@ class EDM(nn.Module):
     def encoder_parameters(self) -> list[nn.Parameter]:
         return list(self.encoder.parameters())
 
+    def stride_modules(self, stride: int) -> list[nn.Module]:
+        """The head of one stride: its feature projection and its decoder (+ embedding) or refiner."""
+        key = str(stride)
+        heads = (self.proj, self.embed, self.decoder, self.refiner)
+        found = [head[key] for head in heads if key in head]
+        if not found:
+            raise ValueError(f"no stride {stride} in this network (strides "
+                             f"{self.config.coarse_strides + self.config.fine_strides})")
+        return found
+
     def head_parameters(self) -> list[nn.Parameter]:
         ids = {id(p) for p in self.encoder.parameters()}
         return [p for p in self.parameters() if id(p) not in ids]
