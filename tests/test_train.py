@@ -227,3 +227,14 @@ def test_train_strides_freezes_everything_else(tmp_path):
     assert "reg1" in columns and "reg2" in columns and "reg4" not in columns
     with pytest.raises(ValueError, match="no stride 3"):
         train(_config(tmp_path / "bad", 1, train_strides=[3]), data, progress=False)
+
+
+def test_export_a_checkpoint_as_weights(tmp_path):
+    from edm_sfm.train.export import export_checkpoint
+
+    data = [roll_item(32, 0)]
+    train(_config(tmp_path / "run", 2, extra={"size": [W, H]}), data, progress=False)
+    step = export_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt", tmp_path / "mid.safetensors")
+    mid, final = load_model(tmp_path / "mid.safetensors"), load_model(tmp_path / "run" / "model.safetensors")
+    assert step == 2 and mid.config.size == (W, H) == final.config.size
+    assert all(torch.equal(v, final.state_dict()[k]) for k, v in mid.state_dict().items())
