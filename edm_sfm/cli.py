@@ -88,9 +88,8 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
 
 
 def _add_dense(sub: argparse._SubParsersAction) -> None:
-    from .dense.pipeline import DenseOptions
+    from .dense.pipeline import add_dense_arguments
 
-    defaults = DenseOptions()
     p = sub.add_parser("dense", parents=[_common()], help="EDM depth maps, dense coloured cloud and mesh of a model",
                        description="For every registered panorama of OUT/sparse/0, match its most covisible "
                        "partners densely with EDM, triangulate every pixel on rays, fuse the depths where at least "
@@ -99,14 +98,13 @@ def _add_dense(sub: argparse._SubParsersAction) -> None:
     p.add_argument("out", type=Path, help="a folder written by `edm-sfm reconstruct`")
     p.add_argument("--images", dest="images_dir", type=Path, default=None,
                    help="the panoramas (default: the folder recorded in OUT/report.json)")
-    p.add_argument("--partners", type=int, default=defaults.partners, help="pairs per panorama (default %(default)s)")
-    p.add_argument("--width", type=int, default=defaults.width, help="depth-map width (default %(default)s)")
+    add_dense_arguments(p)
     _add_weights(p)
     p.set_defaults(func=_cmd_dense)
 
 
 def _cmd_dense(args: argparse.Namespace) -> int:
-    from .dense.pipeline import DenseOptions
+    from .dense.pipeline import dense_options
 
     images = args.images_dir
     if images is None:
@@ -114,7 +112,7 @@ def _cmd_dense(args: argparse.Namespace) -> int:
         images = json.loads(report_path.read_text()).get("images_dir") if report_path.exists() else None
         if images is None:
             raise InputError(f"{args.out}: no images folder recorded in report.json; pass --images DIR")
-    _run_dense(args.out, Path(images), args, DenseOptions(partners=args.partners, width=args.width))
+    _run_dense(args.out, Path(images), args, dense_options(args))
     return 0
 
 

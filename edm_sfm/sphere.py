@@ -172,7 +172,7 @@ def roll_azimuth(image: np.ndarray, shift_columns: int) -> tuple[np.ndarray, np.
     return rolled, rotation_about_y(2.0 * math.pi * shift / width)
 
 
-def _sample_erp(image: np.ndarray, bearings: np.ndarray, interpolation: int) -> np.ndarray:
+def sample_at_bearings(image: np.ndarray, bearings: np.ndarray, interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
     """Sample an ERP image at bearings (..., 3) with circular padding across the seam."""
     height, width = image.shape[:2]
     pad = 2
@@ -192,7 +192,7 @@ def rotate_erp(image: np.ndarray, new_from_old: np.ndarray, interpolation: int =
     height, width = image.shape[:2]
     new = bearing_grid(width, height)
     old = new @ np.asarray(new_from_old, dtype=np.float64)  # row-vector form of R^T @ b
-    return _sample_erp(image, old, interpolation)
+    return sample_at_bearings(image, old, interpolation)
 
 
 def look_rotation(yaw: float, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:
@@ -231,7 +231,7 @@ def pinhole_view(
     uv = pixel_grid(width, height)
     rays = np.concatenate([uv, np.ones(uv.shape[:2] + (1,))], axis=-1) @ np.linalg.inv(K).T
     rays_erp = rays @ np.asarray(erp_from_view, dtype=np.float64).T
-    return _sample_erp(image, rays_erp, interpolation), K
+    return sample_at_bearings(image, rays_erp, interpolation), K
 
 
 CUBE_FACES: dict[str, tuple[float, float]] = {

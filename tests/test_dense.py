@@ -31,11 +31,16 @@ def exact_warp(depth_a, depth_b, pose_a, pose_b, tolerance=0.05):
 
 
 @pytest.fixture(scope="module")
-def views():
+def renders():
     scene = sample_scene(0)
     poses = sample_trajectory(0, 10)[:4]
-    depths = [render_erp(scene, r, t, W, H, supersample=1)[1] for r, t in poses]
-    return scene, poses, depths
+    return scene, poses, [render_erp(scene, r, t, W, H, supersample=1) for r, t in poses]
+
+
+@pytest.fixture(scope="module")
+def views(renders):
+    scene, poses, rendered = renders
+    return scene, poses, [depth for _, depth in rendered]
 
 
 def test_exact_warp_gives_back_the_depth(views):
@@ -55,6 +60,44 @@ def test_noisy_warp_is_filtered_and_close(views):
     estimate = depth_from_warp(noisy, certainty, *relative(poses[0], poses[1]))
     relative_error = np.abs(estimate.depth - depths[0])[estimate.valid] / depths[0][estimate.valid]
     assert estimate.valid.mean() > 0.3 and np.median(relative_error) < 0.02
+
+
+def _angle_deg(flow, reference):
+    return np.degrees(sphere.angle_between(sphere.grid_to_bearing(flow.astype(np.float64)),
+                                           sphere.grid_to_bearing(reference.astype(np.float64))))
+
+
+@pytest.mark.parametrize("scale", [1.1, 0.9])
+def test_epipolar_refinement_recovers_matches_slid_along_the_arc(renders, scale):
+    """A warp made from depths 10 % off (matches slid along their epipolar arcs, smoothly, as a network errs)
+    is pulled back by the photometric search: median error 1.5-1.8° -> under 0.4°, on the arc."""
+    from edm_sfm.dense.epipolar import refine_along_epipolar
+
+    _, poses, rendered = renders
+    (rgb_a, depth_a), (rgb_b, depth_b) = rendered[0], rendered[1]
+    truth, certain = exact_warp(depth_a, depth_b, poses[0], poses[1])
+    slid, _ = exact_warp(depth_a * scale, depth_b, poses[0], poses[1], tolerance=1.0)
+    rotation, translation = relative(poses[0], poses[1])
+    result = refine_along_epipolar(slid, rgb_a, rgb_b, rotation, translation, radius=8)
+    ok = certain > 0
+    before, after = _angle_deg(slid, truth)[ok], _angle_deg(result.flow, truth)[ok]
+    assert np.median(before) > 1.2 and np.median(after) < 0.4 and result.moved[ok].mean() > 0.6
+    normal = np.cross(translation, sphere.bearing_grid(W, H) @ rotation.T)  # epipolar planes in B
+    residual = np.abs((sphere.grid_to_bearing(result.flow.astype(np.float64)) * normal).sum(-1))
+    assert residual[result.moved].max() < 1e-4 * np.linalg.norm(translation)
+    untouched = ~result.moved
+    np.testing.assert_array_equal(result.flow[untouched], slid.astype(np.float32)[untouched])
+
+
+def test_epipolar_refinement_without_baseline_or_with_wrong_sizes(renders):
+    from edm_sfm.dense.epipolar import refine_along_epipolar
+
+    _, poses, rendered = renders
+    flow = sphere.bearing_to_grid(sphere.bearing_grid(W, H)).astype(np.float32)
+    same = refine_along_epipolar(flow, rendered[0][0], rendered[0][0], np.eye(3), np.zeros(3))
+    assert not same.moved.any() and np.array_equal(same.flow, flow)
+    with pytest.raises(ValueError, match="size"):
+        refine_along_epipolar(flow, rendered[0][0][:10], rendered[0][0], np.eye(3), np.ones(3))
 
 
 def test_fusion_keeps_what_pairs_agree_on(views):

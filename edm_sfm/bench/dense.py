@@ -101,9 +101,10 @@ class GroundTruthMatcher:
 
 
 def run_dense_bench(work: Path, weights: Path | None, progress: bool = False, matcher: str = "edm",
-                    partners: int | None = None) -> dict:
-    """Sample -> SIFT reconstruction -> dense (EDM, or the true matches with ``matcher="oracle"``) -> metrics
-    for the dense and the sparse points."""
+                    options=None) -> dict:
+    """Sample -> SIFT reconstruction -> dense (EDM, or the true matches with ``matcher="oracle"``; ``options``
+    a :class:`~edm_sfm.dense.pipeline.DenseOptions`, default its defaults) -> metrics for the dense and the
+    sparse points."""
     import open3d as o3d
 
     from ..dense.pipeline import DenseOptions, dense_reconstruct
@@ -120,7 +121,7 @@ def run_dense_bench(work: Path, weights: Path | None, progress: bool = False, ma
     truth = np.array([camera_center(*sample["poses"][n]) for n in names])
     scale, rotation, translation = align_sim3(estimated, truth)
 
-    dense_options = DenseOptions() if partners is None else DenseOptions(partners=partners)
+    dense_options = options or DenseOptions()
     if matcher == "oracle":
         dense_matcher = GroundTruthMatcher(sample, dense_options.width)
         out = work / "oracle"  # the same SIFT model, its own dense folder
@@ -140,6 +141,7 @@ def run_dense_bench(work: Path, weights: Path | None, progress: bool = False, ma
         "dense_seconds": sum(dense["timings_s"].values()),
         "sparse": surface_metrics(sparse_points, sample["out_dir"] / "scene.ply", centres=truth),
         "matcher": matcher,
+        "epipolar_radius": dense_options.epipolar_radius,
     }
 
 
@@ -158,6 +160,7 @@ def format_table(result: dict) -> str:
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``dense`` to a ``bench`` command's subparsers."""
     from ..cli import _common
+    from ..dense.pipeline import add_dense_arguments
 
     p = subparsers.add_parser("dense", parents=[_common()], help="dense cloud accuracy / completeness on the sample",
                               description=__doc__.split("\n\n")[0])
@@ -166,15 +169,17 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--matcher", choices=("edm", "oracle"), default="edm",
                    help="oracle: the true correspondences instead of EDM, the dense stage's own ceiling "
                    "(default %(default)s)")
-    p.add_argument("--partners", type=int, default=None, help="pairs per panorama (default: the dense default)")
+    add_dense_arguments(p)
     p.add_argument("--json", action="store_true", help="end with one JSON line")
     p.set_defaults(func=_cmd_dense)
     return p
 
 
 def _cmd_dense(args: argparse.Namespace) -> int:
+    from ..dense.pipeline import dense_options
+
     result = run_dense_bench(args.work, args.weights, progress=not args.quiet, matcher=args.matcher,
-                             partners=args.partners)
+                             options=dense_options(args))
     print(format_table(result))
     if args.json:
         print(json.dumps(result))

@@ -1,7 +1,8 @@
 """``edm-sfm dense OUT``: per-panorama depth maps from dense warps, fused into a point cloud and a mesh.
 
 For each registered panorama (poses from ``OUT/sparse/0``), its most covisible partners (shared 3-D
-points) are matched densely; each pair's warp is triangulated on rays, the pair depths are fused where
+points) are matched densely; each pair's warp is refined along its epipolar arcs by photometric
+correlation (``epipolar.py``) and triangulated on rays, the pair depths are fused where
 at least two pairs agree, and the fused depth is written to ``OUT/dense/depth/<stem>.npy`` (with
 ``<stem>.confidence.npy`` and a colourised ``<stem>.png``). A panorama whose depth exists is skipped, so
 a re-run resumes. Finally all depth maps are streamed into ``OUT/dense/points.ply`` and ``mesh.ply``.
@@ -27,6 +28,7 @@ from ..errors import InputError
 from ..fileio import atomic_path, write_json
 from ..images import read_rgb
 from ..viz import write_rgb
+from .epipolar import refine_along_epipolar
 from .fusion import FusedDepth, fuse_depths
 from .triangulate import depth_from_warp
 
@@ -47,6 +49,8 @@ class DenseOptions:
     min_certainty: float = 0.5
     min_angle_deg: float = 1.0
     max_error_deg: float = 0.5
+    epipolar_radius: int = 8  # pixels each side searched along the epipolar arc (0: no photometric refinement)
+    epipolar_window: int = 7
     relative_tolerance: float = 0.02
     min_support: int = 2
     voxel_size: float = 0.0  # 0: chosen from the scene, 1/300 of the cameras' spread (model units)
@@ -55,6 +59,27 @@ class DenseOptions:
 
 
 Pose = tuple[np.ndarray, np.ndarray]
+
+
+def add_dense_arguments(parser) -> None:
+    """The dense-stage options shared by ``edm-sfm dense`` and ``edm-sfm bench dense``."""
+    d = DenseOptions()
+    parser.add_argument("--partners", type=int, default=d.partners, help="pairs per panorama (default %(default)s)")
+    parser.add_argument("--width", type=int, default=d.width, help="depth-map width (default %(default)s)")
+    parser.add_argument("--epipolar-radius", type=int, default=d.epipolar_radius, metavar="PX",
+                        help="slide each match up to PX pixels along its epipolar arc to the best photometric "
+                        "correlation before triangulating; 0: triangulate the matcher's warp as it is "
+                        "(default %(default)s)")
+
+
+def dense_options(args) -> DenseOptions:
+    """:class:`DenseOptions` from the arguments of :func:`add_dense_arguments`."""
+    for name in ("partners", "width"):
+        if getattr(args, name) < 1:
+            raise InputError(f"--{name} must be at least 1")
+    if args.epipolar_radius < 0:
+        raise InputError("--epipolar-radius must be 0 or more")
+    return DenseOptions(partners=args.partners, width=args.width, epipolar_radius=args.epipolar_radius)
 
 
 def covisible_partners(model: pycolmap.Reconstruction, count: int) -> dict[str, list[str]]:
@@ -102,9 +127,14 @@ def fuse_panorama(
 ) -> FusedDepth:
     """Dense-match one panorama with its partners, triangulate each pair and fuse."""
     estimates = []
+    rgb_a = load(name)
     for other in partners:
-        flow, certainty = _resize_warp(*matcher.dense(load(name), load(other)), options.width)
+        rgb_b = load(other)
+        flow, certainty = _resize_warp(*matcher.dense(rgb_a, rgb_b), options.width)
         rotation, translation = relative_pose(poses[name], poses[other])
+        if options.epipolar_radius > 0:
+            flow = refine_along_epipolar(flow, rgb_a, rgb_b, rotation, translation,
+                                         options.epipolar_radius, options.epipolar_window).flow
         estimates.append(depth_from_warp(flow, certainty, rotation, translation, options.min_certainty,
                                          options.min_angle_deg, options.max_error_deg))
     return fuse_depths(estimates, options.relative_tolerance, options.min_support)
