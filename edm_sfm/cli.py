@@ -63,10 +63,15 @@ def _add_weights(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", type=Path, default=None, metavar="FILE",
                    help="EDM weights: a safetensors file from `edm-sfm train`, or the authors' TorchScript "
                    "model.pt (default: the shipped weights)")
+    p.add_argument("--refine", type=int, default=4, metavar="PX",
+                   help="EDM: move each sparse match up to PX pixels (at 640 wide) to its best photometric "
+                   "correlation and keep the ones that found a sure peak; 0: the network's matches as they are "
+                   "(default %(default)s)")
 
 
 def _matcher_options(args: argparse.Namespace) -> dict:
-    return {"weights": args.weights} if args.weights is not None else {}
+    options = {"refine": args.refine} if getattr(args, "refine", None) is not None else {}
+    return {**options, "weights": args.weights} if args.weights is not None else options
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:

@@ -56,7 +56,7 @@ def images(width: int = 640, seed: int = 0):
 
 
 def test_official_adapter_paper_sampling(release):
-    matcher = load_edm_matcher(weights=str(release), device="cpu")
+    matcher = load_edm_matcher(weights=str(release), device="cpu", refine=0)  # the exact warp of the test release
     assert isinstance(matcher, OfficialEdmMatcher) and isinstance(matcher, Matcher)
     a, b = images(1280)  # any 2:1 size: matched at 640x320, warp upsampled, points in the inputs' pixels
     matches = matcher.match(a, b)
@@ -68,8 +68,27 @@ def test_official_adapter_paper_sampling(release):
     assert np.allclose(matches.bearings_a, pixel_to_bearing(matches.points_a, 1280, 640))
 
 
+def test_sparse_matches_are_refined_to_the_photometric_peak(release):
+    """The test release's warp is 2 px off the true shift of B (a rolled copy of A): refined and kept matches
+    sit on the true shift; on blank images nothing can move and the network's matches are all kept."""
+    import cv2
+
+    rng = np.random.default_rng(1)
+    a = cv2.GaussianBlur(rng.integers(0, 255, (640, 1280, 3), dtype=np.uint8), (0, 0), 1.5)
+    b = np.roll(a, 160 + 2, axis=1)
+    matcher = load_edm_matcher(weights=str(release), device="cpu", num_matches=1000)
+    matches = matcher.match(a, b)
+    du = np.abs(wrap_difference(matches.points_b[:, 0] - matches.points_a[:, 0], 1280))
+    assert len(matches) == 1000 and np.median(np.abs(du - 162)) < 0.3
+    blank = np.full_like(a, 90)
+    unrefined = matcher.match(blank, blank)
+    assert len(unrefined) == 1000
+    assert np.allclose(np.abs(wrap_difference(unrefined.points_b[:, 0] - unrefined.points_a[:, 0], 1280)), 160, atol=1e-2)
+
+
 def test_official_adapter_dense_mode(release):
-    matcher = OfficialEdmMatcher(release, device="cpu", sample="dense", dense_step=4, num_matches=None, upsample=False)
+    matcher = OfficialEdmMatcher(release, device="cpu", sample="dense", dense_step=4, num_matches=None, upsample=False,
+                                 refine=0)
     matches = matcher.match(*images(640))
     assert len(matches) == (320 // 4 // 2) * (640 // 4)
     assert np.allclose(wrap_difference(matches.points_b[:, 0] - matches.points_a[:, 0], 640), SHIFT * 320, atol=1e-3)

@@ -171,10 +171,10 @@ def build_matchers(names: Sequence[str], weights: str | None, official: str | No
 
     matchers = {}
     for name in names:
-        if name == "edm":
+        if name in ("edm", "edm-raw"):  # edm-raw: without the photometric refinement of the matches
             from ..matching.edm import load_edm_matcher
 
-            matchers[name] = load_edm_matcher(weights, device=device)
+            matchers[name] = load_edm_matcher(weights, device=device, **({"refine": 0} if name == "edm-raw" else {}))
         else:
             matchers[name] = load_matcher(name)
     if official:
@@ -191,7 +191,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = subparsers.add_parser("two-view", parents=[_common()], help="relative-pose AUC@5/10/20 of matchers on a dataset",
                               description=__doc__.split("\n\n")[0])
     p.add_argument("dataset", type=Path, help="a scene folder or a root of scene folders")
-    p.add_argument("--matcher", nargs="+", default=["sift"], help="matchers to compare (default: sift)")
+    p.add_argument("--matcher", nargs="+", default=["sift"], help="matchers to compare: sift, edm, edm-raw (EDM without "
+                   "its photometric match refinement) (default: sift)")
     p.add_argument("--weights", default=None, help="EDM weights for --matcher edm (safetensors, or a TorchScript release)")
     p.add_argument("--official", default=None, metavar="MODEL_PT", help="also benchmark the authors' TorchScript release")
     p.add_argument("--device", default="auto")

@@ -12,6 +12,7 @@ import torch
 from ...errors import InputError
 from ...sphere import bearing_to_grid, grid_to_bearing, grid_to_pixel
 from ..base import Matches
+from ..refine import refine_matches
 from .layers import base_grid, upsample_bearings, upsample_erp
 from .model import EDM, load_model, normalise_images
 from .sampling import SAMPLE_MODES, sample_warp
@@ -59,18 +60,28 @@ def resize_warp(warp: torch.Tensor, certainty: torch.Tensor, size_a: tuple[int, 
 
 class WarpMatcher:
     """A dense matcher: subclasses give ``_warp(A, B)`` on prepared (1, 3, h, w) tensors; this class samples
-    the warp into :class:`Matches` in the pixels of the input images."""
+    the warp into :class:`Matches` in the pixels of the input images.
+
+    ``refine`` (pixels at 640 wide; 0: off): sparse matches are refined photometrically
+    (:func:`~edm_sfm.matching.refine.refine_matches`): ``refine_oversample`` times ``num_matches`` are drawn,
+    refined, and the ones that moved to a sure correlation peak are kept (all, when fewer than
+    ``refine_min_kept`` did: a textureless pair keeps the network's matches)."""
 
     name = "warp"
 
     def __init__(self, device: str | None = "auto", size: tuple[int, int] = (640, 320), sample: str = "paper",
                  threshold: float = 0.8, num_matches: int | None = 5000, dense_step: int = 4, seed: int = 0,
-                 upsample: bool = True) -> None:
+                 upsample: bool = True, refine: int = 4, refine_window: int = 9, refine_min_ncc: float = 0.6,
+                 refine_oversample: int = 3, refine_min_kept: int = 500) -> None:
         if sample not in SAMPLE_MODES:
             raise InputError(f"unknown sampling {sample!r} (choose from {', '.join(SAMPLE_MODES)})")
+        if refine < 0 or refine_window < 3 or refine_window % 2 == 0 or refine_oversample < 1:
+            raise InputError("refine must be >= 0 pixels, refine_window odd and >= 3, refine_oversample >= 1")
         self.device = resolve_device(device)
         self.size, self.sample, self.threshold = tuple(size), sample, threshold
         self.num_matches, self.dense_step, self.seed, self.upsample = num_matches, dense_step, seed, upsample
+        self.refine, self.refine_window, self.refine_min_ncc = refine, refine_window, refine_min_ncc
+        self.refine_oversample, self.refine_min_kept = refine_oversample, refine_min_kept
 
     def _warp(self, image_a: torch.Tensor, image_b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         raise NotImplementedError
@@ -96,11 +107,22 @@ class WarpMatcher:
 
     def match(self, rgb_a: np.ndarray, rgb_b: np.ndarray) -> Matches:
         warp, certainty = self.match_warp(rgb_a, rgb_b)
-        grid_a, grid_b, scores = sample_warp(warp, certainty, self.sample, self.threshold, self.num_matches,
+        wanted = self.num_matches
+        drawn = wanted * self.refine_oversample if (self.refine and wanted is not None) else wanted
+        grid_a, grid_b, scores = sample_warp(warp, certainty, self.sample, self.threshold, drawn,
                                              self.dense_step, self.seed)
         size_a, size_b = (rgb_a.shape[1], rgb_a.shape[0]), (rgb_b.shape[1], rgb_b.shape[0])
-        return Matches.from_points(grid_to_pixel(grid_a, *size_a), grid_to_pixel(grid_b, *size_b), size_a, size_b,
-                                   scores)
+        points_a, points_b = grid_to_pixel(grid_a, *size_a), grid_to_pixel(grid_b, *size_b)
+        if self.refine:
+            refined = refine_matches(rgb_a, rgb_b, points_a, points_b, self.refine, self.refine_window,
+                                     min_ncc=self.refine_min_ncc)
+            points_b = refined.points_b
+            keep = np.flatnonzero(refined.moved) if refined.moved.sum() >= self.refine_min_kept \
+                else np.arange(len(points_b))
+            if wanted is not None and len(keep) > wanted:
+                keep = np.sort(np.random.default_rng(self.seed).choice(keep, wanted, replace=False))
+            points_a, points_b, scores = points_a[keep], points_b[keep], scores[keep]
+        return Matches.from_points(points_a, points_b, size_a, size_b, scores)
 
 
 class EdmMatcher(WarpMatcher):
