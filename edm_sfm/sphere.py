@@ -172,16 +172,34 @@ def roll_azimuth(image: np.ndarray, shift_columns: int) -> tuple[np.ndarray, np.
     return rolled, rotation_about_y(2.0 * math.pi * shift / width)
 
 
+class ErpSampler:
+    """Repeated bilinear (or other) sampling of one ERP image at pixel coordinates (centres at +0.5): the
+    image is padded once, u wraps around the seam and v is clamped at the poles."""
+
+    pad = 2
+
+    def __init__(self, image: np.ndarray, interpolation: int = cv2.INTER_LINEAR) -> None:
+        self.height, self.width = image.shape[:2]
+        self.interpolation = interpolation
+        padded = np.concatenate([image[:, -self.pad:], image, image[:, :self.pad]], axis=1)
+        self.padded = cv2.copyMakeBorder(padded, self.pad, self.pad, 0, 0, cv2.BORDER_REPLICATE)
+
+    def __call__(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The image at columns ``u`` and rows ``v`` (same shape, any float type)."""
+        map_x = (np.mod(u, self.width) + (self.pad - 0.5)).astype(np.float32, copy=False)
+        map_y = (v + (self.pad - 0.5)).astype(np.float32, copy=False)
+        return cv2.remap(self.padded, map_x, map_y, self.interpolation, borderMode=cv2.BORDER_REPLICATE)
+
+
+def sample_at_pixels(image: np.ndarray, uv: np.ndarray, interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
+    """Sample an ERP image at pixel coordinates (..., 2) (see :class:`ErpSampler`)."""
+    return ErpSampler(image, interpolation)(uv[..., 0], uv[..., 1])
+
+
 def sample_at_bearings(image: np.ndarray, bearings: np.ndarray, interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
     """Sample an ERP image at bearings (..., 3) with circular padding across the seam."""
     height, width = image.shape[:2]
-    pad = 2
-    padded = np.concatenate([image[:, -pad:], image, image[:, :pad]], axis=1)
-    padded = cv2.copyMakeBorder(padded, pad, pad, 0, 0, cv2.BORDER_REPLICATE)
-    uv = bearing_to_pixel(bearings, width, height)
-    map_x = (uv[..., 0] - 0.5 + pad).astype(np.float32)
-    map_y = (uv[..., 1] - 0.5 + pad).astype(np.float32)
-    return cv2.remap(padded, map_x, map_y, interpolation, borderMode=cv2.BORDER_REPLICATE)
+    return sample_at_pixels(image, bearing_to_pixel(bearings, width, height), interpolation)
 
 
 def rotate_erp(image: np.ndarray, new_from_old: np.ndarray, interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:

@@ -138,3 +138,18 @@ def test_overfit_an_azimuth_roll_matches_across_the_seam():
     assert float(error[:, seam - 3:seam + 3].median()) < 3.0 and float(error[:, -3:].median()) < 3.0
     back = wrap_difference(warp[0, :, W:, 0] - flow_b[0, ..., 0], 2.0) * W / 2
     assert float(back.abs()[4:-4].median()) < 2.0
+
+
+def test_resizing_an_erp_map_keeps_it_aligned_up_and_down():
+    """A map linear in the column (x = column centre) resized x2 and x1/2 stays the column centre there."""
+    from edm_sfm.matching.edm.layers import upsample_erp
+
+    def columns(w):
+        x = (torch.arange(w, dtype=torch.float64) + 0.5) / w
+        return torch.stack([torch.cos(2 * torch.pi * x), torch.sin(2 * torch.pi * x)])[None, :, None].expand(1, 2, 4, w)
+
+    for src, dst in ((64, 128), (128, 64), (192, 64)):
+        resized = upsample_erp(columns(src).float(), (4, dst)).double()
+        angle = torch.atan2(resized[0, 1], resized[0, 0]) % (2 * torch.pi)
+        expected = 2 * torch.pi * (torch.arange(dst, dtype=torch.float64) + 0.5) / dst
+        assert torch.allclose(angle, expected.expand_as(angle), atol=2e-2 if dst > src else 1e-3), (src, dst)

@@ -13,10 +13,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
-from ..sphere import bearing_grid, bearing_to_grid, grid_to_bearing, sample_at_bearings
+from ..photometric import WindowNcc, gray, score_peak
+from ..sphere import ErpSampler, bearing_grid, bearing_to_grid, bearing_to_pixel, grid_to_bearing
 
 
 @dataclass
@@ -30,20 +30,6 @@ class EpipolarRefinement:
 
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
-
-
-def _box(image: np.ndarray, window: int) -> np.ndarray:
-    """Mean over a window x window box, wrapping across the ERP seam (reflecting at the poles)."""
-    pad = window // 2
-    padded = np.concatenate([image[:, -pad:], image, image[:, :pad]], axis=1)
-    mean = cv2.boxFilter(padded, -1, (window, window), borderType=cv2.BORDER_REFLECT)
-    return mean[:, pad:pad + image.shape[1]]
-
-
-def _gray(rgb: np.ndarray) -> np.ndarray:
-    image = np.asarray(rgb, dtype=np.float32)
-    image = image / 255.0 if rgb.dtype == np.uint8 else image
-    return image @ np.array([0.299, 0.587, 0.114], np.float32) if image.ndim == 3 else image
 
 
 def refine_along_epipolar(
@@ -82,33 +68,19 @@ def refine_along_epipolar(
     start = np.arctan2((np.cross(epipole, on_plane) * normal).sum(-1), on_plane @ epipole)
     end = np.arctan2(np.linalg.norm(np.cross(epipole, at_infinity), axis=-1), at_infinity @ epipole)
 
-    gray_a, gray_b = _gray(rgb_a), _gray(rgb_b)
-    mean_a = _box(gray_a, window)
-    std_a = np.sqrt(np.maximum(_box(gray_a * gray_a, window) - mean_a ** 2, 0.0))
+    sample_b = ErpSampler(gray(rgb_b))
+    ncc = WindowNcc(gray(rgb_a), window)
     step = 2.0 * np.pi / width  # one pixel of angle
     offsets = np.arange(-radius, radius + 1)
     scores = np.full((len(offsets), height, width), -np.inf, np.float32)
     for i, k in enumerate(offsets):
         candidate = np.cos(k * step) * on_plane + np.sin(k * step) * tangent
         on_arc = (start + k * step > 0) & (start + k * step < end)
-        warped = sample_at_bearings(gray_b, candidate.astype(np.float32))
-        mean_w = _box(warped, window)
-        var_w = np.maximum(_box(warped * warped, window) - mean_w ** 2, 0.0)
-        cov = _box(gray_a * warped, window) - mean_a * mean_w
-        ncc = cov / np.sqrt(std_a ** 2 * var_w + 1e-8)
-        scores[i] = np.where(on_arc & usable, ncc, -np.inf)
+        uv = bearing_to_pixel(candidate.astype(np.float32), width, height)
+        scores[i] = np.where(on_arc & usable, ncc(sample_b(uv[..., 0], uv[..., 1])), -np.inf)
 
-    best = scores.argmax(0)
-    rows, cols = np.indices((height, width))
-    top = scores[best, rows, cols]
-    inner = (best > 0) & (best < len(offsets) - 1)
-    left = scores[np.clip(best - 1, 0, None), rows, cols]
-    right = scores[np.clip(best + 1, None, len(offsets) - 1), rows, cols]
-    with np.errstate(invalid="ignore", divide="ignore"):  # -inf scores off the arc
-        curvature = left - 2.0 * top + right
-        shift = np.where(inner & np.isfinite(curvature) & (curvature < 0), 0.5 * (left - right) / curvature, 0.0)
-    shift = np.clip(np.nan_to_num(shift), -0.5, 0.5)
-    moved = inner & (top >= min_ncc) & (std_a >= min_std) & usable
+    (best,), (shift,), top, inner = score_peak(scores)
+    moved = inner & (top >= min_ncc) & (ncc.std >= min_std) & usable
     angle = ((offsets[best] + shift) * step)[..., None]
     refined = np.cos(angle) * on_plane + np.sin(angle) * tangent
     out = np.where(moved[..., None], bearing_to_grid(refined), np.asarray(flow, np.float64))

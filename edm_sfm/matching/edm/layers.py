@@ -6,6 +6,8 @@ spatial operation pads circularly in width and by replication in height (DESIGN.
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -68,10 +70,11 @@ def sample_erp(features: torch.Tensor, grid: torch.Tensor, mode: str = "bilinear
 
 
 def upsample_erp(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    """Bilinear resize of (B, C, H, W) to ``size`` (h, w), continuous across the seam."""
+    """Bilinear resize of (B, C, H, W) to ``size`` (h, w), continuous across the seam (exact for integer
+    up-sampling factors and for down-sampling by 1/k: the seam padding must map to whole columns)."""
     h, w = size
-    pad = 1
     scale = w / x.shape[-1]
+    pad = max(1, math.ceil(1.0 / scale - 1e-9))
     up = F.interpolate(seam_pad(x, pad, 0), size=(h, w + int(round(2 * pad * scale))), mode="bilinear",
                        align_corners=False)
     cut = int(round(pad * scale))
