@@ -87,7 +87,8 @@ class GtsamMapperOptions:
     min_tri_angle_deg: float = 1.0
     ba_rounds: int = 2  # rounds of BA + re-triangulation / filtering, then a final BA
     ba_tracks_per_image: int = 300  # tracks per image in the BA rounds (the longest); the rest are re-triangulated
-    ba_final_tracks_per_image: int = 5000  # ... and in the final BA (accuracy: every track of a 30-view room)
+    ba_final_tracks_per_image: int = 5000  # ... and at least this many in the final BA (accuracy) ...
+    ba_final_track_budget: int = 200_000  # ... or more, while all images together stay within this many tracks
     bundle: BundleOptions = field(default_factory=lambda: BundleOptions(sigma_deg=float("nan")))
     min_observations: int = 15  # images with fewer used observations are not registered
     scale_from: str | None = None
@@ -320,12 +321,14 @@ def _refine(graph: ViewGraph, poses: Poses, options: GtsamMapperOptions, stages:
     gates = np.geomspace(options.init_max_error_deg, options.max_error_px * pixel_deg, max(options.ba_rounds, 1))
     filter_tracks(tracks, poses, gates[0], options.min_tri_angle_deg)
     rounds = []
+    final_per_image = max(options.ba_final_tracks_per_image, options.ba_final_track_budget // max(len(poses), 1))
     for gate in [*gates, None]:  # the last round only adjusts, on more tracks
-        per_image = options.ba_tracks_per_image if gate is not None else options.ba_final_tracks_per_image
+        per_image = options.ba_tracks_per_image if gate is not None else final_per_image
         selection = select_tracks(tracks, per_image)
         poses, stats = bundle_adjust(tracks, poses, min(poses), bundle, selection)
         if gate is not None:
-            stats.update(filter_tracks(tracks, poses, float(gate), options.min_tri_angle_deg, retriangulate=~selection))
+            stats["after_filter"] = filter_tracks(tracks, poses, float(gate), options.min_tri_angle_deg,
+                                                  retriangulate=~selection)
             poses = _drop_weak_images(tracks, poses, options.min_observations)
             if len(poses) < 2:
                 return tracks, {}
