@@ -54,3 +54,22 @@ def test_ground_truth_matcher_gives_the_true_warp(tmp_path):
     known = estimate.depth > 0
     assert known.mean() > 0.2
     assert np.median(np.abs(estimate.depth[known] - truth[known]) / truth[known]) < 0.02
+
+
+def test_dense_bench_on_a_data_engine_scene_with_the_oracle(tmp_path):
+    """`bench dense --scene DIR --matcher oracle`: a generated room on its true poses is reconstructed
+    exactly where it is reconstructed (4 views at 256x128 cover a fraction); a folder that is not a scene is a clear error."""
+    import pytest
+
+    from edm_sfm.bench.dense import run_scene_bench
+    from edm_sfm.data import generate
+    from edm_sfm.dense.pipeline import DenseOptions
+    from edm_sfm.errors import InputError
+
+    list(generate.synthesize(tmp_path / "data", 1, generate.SynthConfig(views=4, width=256, height=128), threads=1))
+    scene = generate.scene_dirs(tmp_path / "data")[0]
+    options = DenseOptions(width=256, partners=3, mesh=False)
+    result = run_scene_bench(scene, tmp_path / "work", None, matcher="oracle", options=options)
+    assert result["accuracy_median_m"] < 0.01 and result["completeness_visible"] > 0.2 and "sparse" not in result
+    with pytest.raises(InputError, match="not a scene"):
+        run_scene_bench(tmp_path / "data", tmp_path / "work", None, matcher="oracle", options=options)

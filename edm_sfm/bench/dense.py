@@ -7,7 +7,9 @@ percentile), completeness (fraction of surface samples within 5 cm of a point), 
 AbsRel against the rendered depth, points per minute — for the dense cloud and for the sparse SIFT
 points. With ``--json`` the last line is one JSON object (``completeness``, ``accuracy_median_m``,
 ``points``, ...). ``--matcher oracle`` replaces EDM by the true correspondences (from the rendered depth and
-poses) at the same resolution: the ceiling of the dense stage itself, whatever the matcher.
+poses) at the same resolution: the ceiling of the dense stage itself, whatever the matcher. ``--scene DIR``
+measures on a scene written by ``edm-sfm data synth`` instead (e.g. one with ``--finish textureless``), on
+its true poses (no SfM, so no sparse comparison): the dense stage alone on other rooms.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 import pycolmap
 
 from ..colmap.mapping import points_arrays, registered_poses
+from ..errors import InputError
 from ..data.correspondence import gt_warp
 from ..data.synthetic import first_surface, make_sample
 from ..evaluation import align_sim3, apply_sim3, camera_center
@@ -100,6 +103,47 @@ class GroundTruthMatcher:
         return flow, certain.astype(np.float32)
 
 
+def _scene_sample(scene: Path) -> dict:
+    """A data-engine scene folder in the shape :func:`make_sample` returns (images, depth, poses, mesh)."""
+    from ..data.generate import load_poses
+
+    if not (scene / "scene.ply").exists() or not (scene / "sparse").is_dir():
+        raise InputError(f"{scene}: not a scene written by `edm-sfm data synth` (needs scene.ply and sparse/)")
+    poses = load_poses(scene)
+    return {"out_dir": scene, "names": sorted(poses), "poses": poses}
+
+
+def run_scene_bench(scene: Path, work: Path, weights: Path | None, progress: bool = False, matcher: str = "edm",
+                    options=None) -> dict:
+    """The dense stage on a data-engine scene with its true poses; metrics as :func:`run_dense_bench`'s
+    (without the sparse comparison)."""
+    import open3d as o3d
+
+    from ..dense.pipeline import DenseOptions, dense_reconstruct
+    from ..matching import load_matcher
+
+    sample = _scene_sample(Path(scene))
+    dense_options = options or DenseOptions()
+    out = work / f"scene-{matcher}"
+    shutil.rmtree(out, ignore_errors=True)
+    (out / "sparse" / "0").mkdir(parents=True)
+    pycolmap.Reconstruction(str(Path(scene) / "sparse")).write(str(out / "sparse" / "0"))
+    dense_matcher = (GroundTruthMatcher(sample, dense_options.width) if matcher == "oracle"
+                     else load_matcher("edm", sample="dense", **({"weights": weights} if weights else {})))
+    dense = dense_reconstruct(out, Path(scene) / "images", dense_matcher, dense_options, progress=progress)
+    points = np.asarray(o3d.io.read_point_cloud(str(out / "dense" / "points.ply")).points)
+    centres = np.array([camera_center(*sample["poses"][n]) for n in sample["names"]])
+    return {
+        **surface_metrics(points, Path(scene) / "scene.ply", centres=centres),
+        "depth_absrel": depth_absrel(out / "dense" / "depth", Path(scene) / "depth", 1.0),
+        "points_per_minute": dense["points_per_minute"],
+        "dense_seconds": sum(dense["timings_s"].values()),
+        "matcher": matcher,
+        "scene": str(scene),
+        "epipolar_radius": dense_options.epipolar_radius,
+    }
+
+
 def run_dense_bench(work: Path, weights: Path | None, progress: bool = False, matcher: str = "edm",
                     options=None) -> dict:
     """Sample -> SIFT reconstruction -> dense (EDM, or the true matches with ``matcher="oracle"``; ``options``
@@ -146,7 +190,9 @@ def run_dense_bench(work: Path, weights: Path | None, progress: bool = False, ma
 
 
 def format_table(result: dict) -> str:
-    rows = [(f"dense ({result.get('matcher', 'edm')})", result), ("sparse (SIFT + COLMAP)", result["sparse"])]
+    rows = [(f"dense ({result.get('matcher', 'edm')})", result)]
+    if "sparse" in result:
+        rows.append(("sparse (SIFT + COLMAP)", result["sparse"]))
     lines = [f"{'points':<24} {'count':>9} {'acc. median':>12} {'acc. p90':>10} {'complete @5cm':>14} "
              f"{'of visible':>11}"]
     for label, r in rows:
@@ -170,6 +216,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="oracle: the true correspondences instead of EDM, the dense stage's own ceiling "
                    "(default %(default)s)")
     add_dense_arguments(p)
+    p.add_argument("--scene", type=Path, default=None, metavar="DIR",
+                   help="a scene folder of `edm-sfm data synth` instead of the sample, on its true poses")
     p.add_argument("--json", action="store_true", help="end with one JSON line")
     p.set_defaults(func=_cmd_dense)
     return p
@@ -178,8 +226,11 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def _cmd_dense(args: argparse.Namespace) -> int:
     from ..dense.pipeline import dense_options
 
-    result = run_dense_bench(args.work, args.weights, progress=not args.quiet, matcher=args.matcher,
-                             options=dense_options(args))
+    options = dense_options(args)
+    if args.scene is not None:
+        result = run_scene_bench(args.scene, args.work, args.weights, not args.quiet, args.matcher, options)
+    else:
+        result = run_dense_bench(args.work, args.weights, not args.quiet, args.matcher, options)
     print(format_table(result))
     if args.json:
         print(json.dumps(result))
