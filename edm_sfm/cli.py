@@ -59,10 +59,12 @@ def _add_reconstruct(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_reconstruct)
 
 
-def _add_weights(p: argparse.ArgumentParser) -> None:
+def _add_weights(p: argparse.ArgumentParser, refine: bool = True) -> None:
     p.add_argument("--weights", type=Path, default=None, metavar="FILE",
                    help="EDM weights: a safetensors file from `edm-sfm train`, or the authors' TorchScript "
                    "model.pt (default: the shipped weights)")
+    if not refine:  # `dense` refines along epipolar arcs instead (--epipolar-radius)
+        return
     p.add_argument("--refine", type=int, default=4, metavar="PX",
                    help="EDM: move each sparse match up to PX pixels (at 640 wide) to its best photometric "
                    "correlation and keep the ones that found a sure peak; 0: the network's matches as they are "
@@ -97,14 +99,15 @@ def _add_dense(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("dense", parents=[_common()], help="EDM depth maps, dense coloured cloud and mesh of a model",
                        description="For every registered panorama of OUT/sparse/0, match its most covisible "
-                       "partners densely with EDM, triangulate every pixel on rays, fuse the depths where at least "
+                       "partners densely with EDM, slide every match along its epipolar arc to the best photometric "
+                       "correlation, triangulate every pixel on rays, fuse the depths where at least "
                        "two pairs agree, and write OUT/dense/{depth/,points.ply,mesh.ply,report.json}. Panoramas "
                        "whose depth map exists are skipped (resume).")
     p.add_argument("out", type=Path, help="a folder written by `edm-sfm reconstruct`")
     p.add_argument("--images", dest="images_dir", type=Path, default=None,
                    help="the panoramas (default: the folder recorded in OUT/report.json)")
     add_dense_arguments(p)
-    _add_weights(p)
+    _add_weights(p, refine=False)
     p.set_defaults(func=_cmd_dense)
 
 

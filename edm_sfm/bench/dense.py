@@ -25,9 +25,9 @@ import numpy as np
 import pycolmap
 
 from ..colmap.mapping import points_arrays, registered_poses
-from ..errors import InputError
 from ..data.correspondence import gt_warp
 from ..data.synthetic import first_surface, make_sample
+from ..errors import InputError
 from ..evaluation import align_sim3, apply_sim3, camera_center
 from ..images import read_rgb
 
@@ -103,6 +103,15 @@ class GroundTruthMatcher:
         return flow, certain.astype(np.float32)
 
 
+def _dense_matcher(matcher: str, sample: dict, width: int, weights: Path | None):
+    """The oracle of ``sample`` or the EDM matcher in its dense mode."""
+    if matcher == "oracle":
+        return GroundTruthMatcher(sample, width)
+    from ..matching import load_matcher
+
+    return load_matcher("edm", sample="dense", **({"weights": weights} if weights else {}))
+
+
 def _scene_sample(scene: Path) -> dict:
     """A data-engine scene folder in the shape :func:`make_sample` returns (images, depth, poses, mesh)."""
     from ..data.generate import load_poses
@@ -120,7 +129,6 @@ def run_scene_bench(scene: Path, work: Path, weights: Path | None, progress: boo
     import open3d as o3d
 
     from ..dense.pipeline import DenseOptions, dense_reconstruct
-    from ..matching import load_matcher
 
     sample = _scene_sample(Path(scene))
     dense_options = options or DenseOptions()
@@ -128,8 +136,7 @@ def run_scene_bench(scene: Path, work: Path, weights: Path | None, progress: boo
     shutil.rmtree(out, ignore_errors=True)
     (out / "sparse" / "0").mkdir(parents=True)
     pycolmap.Reconstruction(str(Path(scene) / "sparse")).write(str(out / "sparse" / "0"))
-    dense_matcher = (GroundTruthMatcher(sample, dense_options.width) if matcher == "oracle"
-                     else load_matcher("edm", sample="dense", **({"weights": weights} if weights else {})))
+    dense_matcher = _dense_matcher(matcher, sample, dense_options.width, weights)
     dense = dense_reconstruct(out, Path(scene) / "images", dense_matcher, dense_options, progress=progress)
     points = np.asarray(o3d.io.read_point_cloud(str(out / "dense" / "points.ply")).points)
     centres = np.array([camera_center(*sample["poses"][n]) for n in sample["names"]])
@@ -152,7 +159,6 @@ def run_dense_bench(work: Path, weights: Path | None, progress: bool = False, ma
     import open3d as o3d
 
     from ..dense.pipeline import DenseOptions, dense_reconstruct
-    from ..matching import load_matcher
     from ..sfm.pipeline import reconstruct
 
     sample = make_sample(work / "sample")
@@ -166,13 +172,11 @@ def run_dense_bench(work: Path, weights: Path | None, progress: bool = False, ma
     scale, rotation, translation = align_sim3(estimated, truth)
 
     dense_options = options or DenseOptions()
+    dense_matcher = _dense_matcher(matcher, sample, dense_options.width, weights)
     if matcher == "oracle":
-        dense_matcher = GroundTruthMatcher(sample, dense_options.width)
         out = work / "oracle"  # the same SIFT model, its own dense folder
         (out / "sparse" / "0").mkdir(parents=True, exist_ok=True)
         model.write(str(out / "sparse" / "0"))
-    else:
-        dense_matcher = load_matcher("edm", sample="dense", **({"weights": weights} if weights else {}))
     shutil.rmtree(out / "dense", ignore_errors=True)  # a measurement starts afresh (dense outputs resume)
     dense = dense_reconstruct(out, sample["out_dir"] / "images", dense_matcher, dense_options, progress=progress)
     cloud = o3d.io.read_point_cloud(str(out / "dense" / "points.ply"))
@@ -208,7 +212,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     from ..cli import _common
     from ..dense.pipeline import add_dense_arguments
 
-    p = subparsers.add_parser("dense", parents=[_common()], help="dense cloud accuracy / completeness on the sample",
+    p = subparsers.add_parser("dense", parents=[_common()], help="dense cloud accuracy / completeness on the sample or a data-engine scene",
                               description=__doc__.split("\n\n")[0])
     p.add_argument("--work", type=Path, default=Path("edm-sfm-bench-dense"), help="working folder (default %(default)s)")
     p.add_argument("--weights", type=Path, default=None, help="EDM weights (default: the shipped ones)")
