@@ -54,6 +54,9 @@ def _add_reconstruct(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scale-from", default=None, metavar="SPEC",
                    help="with --mapper gtsam: metric scale from camera-height=1.6 (metres above the floor) or "
                    "distance=NAME_A,NAME_B,METRES (default: median neighbour baseline = 1)")
+    p.add_argument("--pose-graph-loss", choices=("huber", "gnc"), default=defaults.pose_graph_loss,
+                   help="with --mapper gtsam: robust loss of the pose graph; gnc (graduated non-convexity, truncated "
+                   "least squares) ignores wrong pairs outright where many are wrong (default %(default)s)")
     _add_weights(p)
     p.add_argument("--dense", action="store_true", help="then run `edm-sfm dense OUT` (EDM depth maps, cloud, mesh)")
     p.set_defaults(func=_cmd_reconstruct)
@@ -83,7 +86,8 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     options = ReconstructOptions(
         matcher=args.matcher, mapper=args.mapper, max_size=args.max_size, mask_dir=args.masks,
         mask_nadir=args.mask_nadir, pairs=args.pairs, window=args.window, cell_size=args.cell_size,
-        max_error_px=args.max_error, scale_from=args.scale_from, matcher_options=_matcher_options(args) if args.matcher == "edm" else {},
+        max_error_px=args.max_error, scale_from=args.scale_from, pose_graph_loss=args.pose_graph_loss,
+        matcher_options=_matcher_options(args) if args.matcher == "edm" else {},
     )
     report = reconstruct(args.images, args.out, options, progress=not args.quiet)
     if not args.quiet:
@@ -219,14 +223,16 @@ def build_parser() -> argparse.ArgumentParser:
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     from .bench.dense import register as register_dense
     from .bench.sfm import register as register_sfm
+    from .bench.tour import register as register_tour
     from .bench.two_view import register as register_two_view
 
-    bench = sub.add_parser("bench", help="benchmarks that print numbers: two-view pose AUC, mappers",
+    bench = sub.add_parser("bench", help="benchmarks that print numbers: two-view pose AUC, mappers, dense clouds, whole tours",
                            description="Benchmarks on datasets with ground truth; each prints a table (or JSON).")
     benches = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK", required=True)
     register_two_view(benches)
     register_sfm(benches)
     register_dense(benches)
+    register_tour(benches)
 
 
 def _quiet_colmap(verbose: bool) -> None:

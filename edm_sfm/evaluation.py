@@ -52,6 +52,20 @@ def camera_center(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     return -np.asarray(rotation).T @ np.asarray(translation)
 
 
+def rotation_errors_deg(estimated: list[np.ndarray], reference: list[np.ndarray],
+                        inliers: np.ndarray | None = None) -> np.ndarray:
+    """Per-image angle (degrees) between estimated and reference camera rotations (cam_from_world) after the one
+    world rotation that best aligns them: the chordal mean of ``R_ref_i^T R_est_i`` over ``inliers`` (default all).
+    Taken from the orientations themselves, so it is well posed even where the centres are collinear (a corridor
+    walk), where a rotation fitted to the centres leaves the turn about the walk's axis free."""
+    est, ref = np.asarray(estimated, dtype=np.float64), np.asarray(reference, dtype=np.float64)
+    pick = np.ones(len(est), bool) if inliers is None else np.asarray(inliers, bool)
+    u, _, vt = np.linalg.svd(np.einsum("nji,njk->ik", ref[pick], est[pick]))
+    offset = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt  # R_est ≈ R_ref @ offset
+    delta = np.einsum("nij,kj,nlk->nil", est, offset, ref)  # R_est offset^T R_ref^T
+    return np.degrees(np.arccos(np.clip((np.trace(delta, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)))
+
+
 def evaluate_poses(
     estimated: dict[str, tuple[np.ndarray, np.ndarray]], reference: dict[str, tuple[np.ndarray, np.ndarray]]
 ) -> dict:
@@ -70,11 +84,9 @@ def evaluate_poses(
     ref = np.array([camera_center(*reference[n]) for n in names])
     scale, rotation, translation = align_sim3(est, ref)
     position = np.linalg.norm(apply_sim3(est, scale, rotation, translation) - ref, axis=1)
+    angles = rotation_errors_deg([estimated[n][0] for n in names], [reference[n][0] for n in names])
     for k, name in enumerate(names):
-        # world_est = R_align^T world_ref (up to scale), so R_est R_align^T should equal R_ref
-        delta = estimated[name][0] @ rotation.T @ reference[name][0].T
-        angle = np.degrees(np.arccos(np.clip((np.trace(delta) - 1.0) / 2.0, -1.0, 1.0)))
-        per_image[name] = {"position_error": float(position[k]), "rotation_error_deg": float(angle)}
+        per_image[name] = {"position_error": float(position[k]), "rotation_error_deg": float(angles[k])}
     rotation_errors = [per_image[n]["rotation_error_deg"] for n in names]
     return {
         "median_position_error": float(np.median(position)),
@@ -82,3 +94,64 @@ def evaluate_poses(
         "median_rotation_error_deg": float(np.median(rotation_errors)),
         "per_image": per_image,
     }
+
+
+def align_sim3_robust(src_points: np.ndarray, dst_points: np.ndarray, threshold: float, trials: int = 500,
+                      seed: int = 0) -> tuple[tuple[float, np.ndarray, np.ndarray], np.ndarray]:
+    """Sim(3) that agrees with the most points: RANSAC over triplets (``trials`` random ones, or all when fewer),
+    inliers = points within ``threshold`` of their destination, then least squares on the inliers until they stop
+    changing. A model with a few images metres off is scored on the images it got right, not smeared by them.
+    Returns ``((scale, R, t), inlier mask)``; with fewer than 3 points, the plain alignment of everything."""
+    src = np.asarray(src_points, dtype=np.float64).reshape(-1, 3)
+    dst = np.asarray(dst_points, dtype=np.float64).reshape(-1, 3)
+    n = len(src)
+    every = np.ones(n, bool)
+    if n <= 3:
+        return align_sim3(src, dst), every
+    rng = np.random.default_rng(seed)
+    if n * (n - 1) * (n - 2) // 6 <= trials:
+        triplets = [(a, b, c) for a in range(n) for b in range(a + 1, n) for c in range(b + 1, n)]
+    else:
+        triplets = [rng.choice(n, 3, replace=False) for _ in range(trials)]
+    best = every & False
+    for triplet in triplets:
+        try:
+            sim = align_sim3(src[list(triplet)], dst[list(triplet)])
+        except ValueError:
+            continue
+        inliers = np.linalg.norm(apply_sim3(src, *sim) - dst, axis=1) < threshold
+        if inliers.sum() > best.sum():
+            best = inliers
+    if best.sum() < 3:
+        return align_sim3(src, dst), every
+    for _ in range(10):
+        sim = align_sim3(src[best], dst[best])
+        inliers = np.linalg.norm(apply_sim3(src, *sim) - dst, axis=1) < threshold
+        if inliers.sum() < 3 or np.array_equal(inliers, best):
+            break
+        best = inliers
+    return sim, best
+
+
+def accurate_poses(estimated: dict[str, tuple[np.ndarray, np.ndarray]],
+                   reference: dict[str, tuple[np.ndarray, np.ndarray]],
+                   max_position_error: float, max_rotation_error_deg: float) -> dict:
+    """How many images are *right*, not just registered: after :func:`align_sim3_robust` (threshold
+    ``max_position_error``, reference units), the images whose centre is within ``max_position_error`` and whose
+    rotation is within ``max_rotation_error_deg`` of the reference (rotations aligned on the centre inliers). Returns ``accurate`` (count) and the median
+    position / rotation errors of those images (nan when none)."""
+    names = [name for name in reference if name in estimated]
+    out = {"accurate": 0, "accurate_median_position_error": float("nan"),
+           "accurate_median_rotation_error_deg": float("nan")}
+    if len(names) < 3:
+        return out
+    est = np.array([camera_center(*estimated[n]) for n in names])
+    ref = np.array([camera_center(*reference[n]) for n in names])
+    sim, inliers = align_sim3_robust(est, ref, max_position_error)
+    position = np.linalg.norm(apply_sim3(est, *sim) - ref, axis=1)
+    angle = rotation_errors_deg([estimated[n][0] for n in names], [reference[n][0] for n in names], inliers)
+    good = (position < max_position_error) & (angle < max_rotation_error_deg)
+    if good.any():
+        out = {"accurate": int(good.sum()), "accurate_median_position_error": float(np.median(position[good])),
+               "accurate_median_rotation_error_deg": float(np.median(angle[good]))}
+    return out

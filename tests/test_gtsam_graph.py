@@ -141,3 +141,25 @@ def test_parse_scale_from():
     assert (s.kind, s.value) == ("camera-height", 1.6)
     s = parse_scale_from("distance=a,b.jpg,b.jpg,2.5")
     assert (s.kind, s.names, s.value) == ("distance", ("a,b.jpg", "b.jpg"), 2.5)
+
+
+def test_gnc_pose_graph_ignores_wrong_edges_that_pull_huber_off(ring):
+    """Ring graph with true edge lengths, noisy starting centres and three edges whose relative pose is wrong
+    (turned 40°, direction flipped): GNC (truncated least squares) puts every centre back within 6 cm (the ring
+    spans 6 m); Huber still gives the wrong edges some weight and is pulled further off."""
+    from edm_sfm.sfm.translations import pose_graph
+
+    rotations, centres, pairs, rng = ring
+    graph = _graph(rotations, centres, pairs, rng, noise_deg=0.1)
+    for e in [(1, 3), (5, 6), (8, 11)]:
+        graph.edges[e].rotation = rotation_from_axis_angle(np.array([0.0, 0.7, 0.0])) @ graph.edges[e].rotation
+        graph.edges[e].translation = -graph.edges[e].translation
+    lengths = {e: float(np.linalg.norm(centres[e[0]] - centres[e[1]])) for e in pairs}
+    start = {i: c + (rng.normal(0, 0.3, 3) if i else 0.0) for i, c in enumerate(centres)}
+    worst = {}
+    for loss in ("huber", "gnc"):
+        _, c = pose_graph(graph, dict(enumerate(rotations)), start, lengths, robust=loss)
+        worst[loss] = max(np.linalg.norm(c[i] - centres[i]) for i in range(12))
+    assert worst["gnc"] < 0.06 and worst["huber"] > 2 * worst["gnc"], worst
+    with pytest.raises(ValueError, match="huber or gnc"):
+        pose_graph(graph, dict(enumerate(rotations)), start, lengths, robust="tls")

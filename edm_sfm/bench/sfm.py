@@ -26,7 +26,7 @@ import pycolmap
 from edm_sfm import sphere
 from edm_sfm.colmap import ErpDatabase, PairGeometry, run_mapper
 from edm_sfm.data.synthetic import Scene, box, first_surface, room, sample_scene, sample_trajectory
-from edm_sfm.evaluation import evaluate_poses
+from edm_sfm.evaluation import accurate_poses, evaluate_poses
 from edm_sfm.geometry import relative_pose
 
 MAPPERS = ("gtsam", "colmap-incremental", "colmap-global")
@@ -270,13 +270,19 @@ def run_one(mapper: str, database: Path, work: Path) -> tuple[pycolmap.Reconstru
     return rec, timings
 
 
+ACCURATE_POSITION_M = 0.1  # an image is "accurate" within 10 cm and 2° of the truth (robust Sim(3) alignment)
+ACCURATE_ROTATION_DEG = 2.0
+
+
 def score(rec: pycolmap.Reconstruction | None, reference: dict[str, Pose]) -> dict:
-    """Registered count, median rotation / position error (metres, after Sim(3)), mean angular error."""
+    """Registered count, accurate count (:data:`ACCURATE_POSITION_M`, :data:`ACCURATE_ROTATION_DEG`), median
+    rotation / position error (metres, after a Sim(3) alignment of all registered images), mean angular error."""
     from edm_sfm.sfm.gtsam_mapper import mean_angular_error_deg
 
     est = model_poses(rec)
     ev = evaluate_poses(est, reference)
     return {"registered": len(est), "images": len(reference),
+            **accurate_poses(est, reference, ACCURATE_POSITION_M, ACCURATE_ROTATION_DEG),
             "median_rotation_error_deg": ev["median_rotation_error_deg"],
             "median_position_error_m": ev["median_position_error"],
             "max_position_error_m": ev["max_position_error"],

@@ -2,8 +2,9 @@
 
 Stages (timed in the returned stats): view graph (min support, rotation-cycle pruning, largest component) ->
 rotation averaging (Shonan + robust refinement) -> translation directions (MFAS, TranslationRecovery) -> tracks
-(union-find, ray triangulation) -> robust Pose3 pose graph with edge lengths from the tracks -> bundle adjustment
-on bearings alternating with re-triangulation, track completion and outlier removal -> gauge and metric scale ->
+(union-find) -> baseline lengths from the tracks and a robust Pose3 pose graph on them -> ray triangulation ->
+bundle adjustment on bearings alternating with re-triangulation, track completion and outlier removal -> gauge
+and metric scale ->
 a ``pycolmap.Reconstruction`` (EQUIRECTANGULAR cameras, trivial rigs and frames, points with tracks and colours).
 
 Gauge: the first registered image (smallest id) is the world frame (R = I, centre 0). Scale (``scale_from``):
@@ -31,8 +32,9 @@ import pycolmap
 from edm_sfm import sphere
 from edm_sfm.colmap.database import ErpDatabase
 from edm_sfm.errors import InputError
-from edm_sfm.geometry import triangulate_midpoint
+from edm_sfm.evaluation import align_sim3, apply_sim3
 from edm_sfm.sfm import rotations as rot
+from edm_sfm.sfm import scales
 from edm_sfm.sfm import translations as trans
 from edm_sfm.sfm.bundle import BundleOptions, bundle_adjust, select_tracks
 from edm_sfm.sfm.tracks import Poses, Tracks, build_tracks, filter_tracks, triangulate
@@ -81,7 +83,8 @@ class GtsamMapperOptions:
     cycle_max_error_deg: float = 3.0  # loop-rotation tolerance of a triangle
     rotation_max_residual_deg: float = 5.0  # edges further from the averaged rotations are dropped
     mfas: bool = True
-    pose_graph: bool = True  # robust Pose3 pose graph with track-derived edge lengths
+    pose_graph: bool = True  # robust Pose3 pose graph with track-derived edge lengths ...
+    pose_graph_loss: str = "huber"  # ... with a Huber loss, or "gnc" (truncated least squares, GncLMOptimizer)
     init_max_error_deg: float = 3.0  # observation gate before the first bundle adjustment
     max_error_px: float = 4.0  # final observation gate, ERP pixels at the equator
     min_tri_angle_deg: float = 1.0
@@ -123,37 +126,6 @@ def _poses(rotations: dict[int, np.ndarray], centres: dict[int, np.ndarray]) -> 
 
 def _centres(poses: Poses) -> dict[int, np.ndarray]:
     return {i: -R.T @ t for i, (R, t) in poses.items()}
-
-
-def edge_lengths(graph: ViewGraph, tracks: Tracks, poses: Poses, min_points: int = 10) -> dict[tuple[int, int], float]:
-    """Per baseline edge, its length as fixed by the triangulated tracks the pair shares: the median over the
-    shared points of (depth along image i's ray in the global model) / (depth of the unit-baseline two-view
-    midpoint)."""
-    valid = tracks.valid_tracks()
-    track_of = {i: np.full(len(kps), -1, np.int64) for i, kps in graph.keypoints.items()}
-    used = np.flatnonzero(tracks.used())
-    for i in np.unique(tracks.image[used]):
-        sel = used[tracks.image[used] == i]
-        track_of[int(i)][tracks.keypoint[sel]] = tracks.track[sel]
-    centres = _centres(poses)
-    out = {}
-    for (i, j), edge in graph.edges.items():
-        if not edge.has_baseline or i not in poses or j not in poses:
-            continue
-        kp_i, kp_j = edge.matches[:, 0].astype(np.int64), edge.matches[:, 1].astype(np.int64)
-        t_i, t_j = track_of[i][kp_i], track_of[j][kp_j]
-        shared = (t_i >= 0) & (t_i == t_j)
-        shared[shared] &= valid[t_i[shared]]
-        if shared.sum() < min_points:
-            continue
-        b_i = sphere.pixel_to_bearing(graph.keypoints[i][kp_i[shared]], *graph.sizes[i])
-        b_j = sphere.pixel_to_bearing(graph.keypoints[j][kp_j[shared]], *graph.sizes[j])
-        _, depth_two_view, _ = triangulate_midpoint(b_i, b_j, edge.rotation, edge.translation)
-        depth_global = np.linalg.norm(tracks.points[t_i[shared]] - centres[i], axis=1)
-        ok = depth_two_view > 1e-6
-        if ok.sum() >= min_points:
-            out[(i, j)] = float(np.median(depth_global[ok] / depth_two_view[ok]))
-    return out
 
 
 def _down_axis(poses: Poses) -> np.ndarray:
@@ -297,22 +269,45 @@ def _global_poses(database_path: Path, options: GtsamMapperOptions, stages: _Sta
     return graph, poses
 
 
+def _scaled_pose_graph(graph: ViewGraph, tracks: Tracks, poses: Poses, loss: str) -> tuple[Poses, dict]:
+    """Baseline lengths from the tracks (:mod:`edm_sfm.sfm.scales`), centres solved from them, then the robust
+    pose graph on those lengths. Nodes the lengths do not reach keep their translation-averaging centres, mapped
+    into the new frame by a similarity fitted on the nodes both have."""
+    lengths = scales.solve_lengths(scales.length_ratios(graph, tracks))
+    stats = {"edges_with_length": len(lengths)}
+    if not lengths:
+        return poses, stats
+    rotations = {i: p[0] for i, p in poses.items()}
+    degree: dict[int, int] = {}
+    for e in lengths:
+        for n in e:
+            degree[n] = degree.get(n, 0) + 1
+    centres = scales.centres_from_lengths(graph, rotations, lengths, max(degree, key=degree.get))
+    old = _centres(poses)
+    common = sorted(set(centres) & set(old))
+    if len(common) < 3:
+        return poses, stats
+    if len(centres) < len(old):
+        scale, rotation, shift = align_sim3(np.array([old[n] for n in common]), np.array([centres[n] for n in common]))
+        centres = {**{n: apply_sim3(c, scale, rotation, shift)[0] for n, c in old.items()}, **centres}
+    rotations, centres = trans.pose_graph(graph, rotations, centres, lengths, robust=loss)
+    stats["positioned_from_lengths"] = len(common)
+    return _poses(rotations, centres), stats
+
+
 def _refine(graph: ViewGraph, poses: Poses, options: GtsamMapperOptions, stages: _Stages) -> tuple[Tracks, Poses]:
     """Tracks, the track-scaled pose graph, and bundle adjustment rounds with re-triangulation, completion and
     outlier gates shrinking from ``init_max_error_deg`` to ``max_error_px``."""
     tracks, track_stats = build_tracks(graph, set(poses))
+    stages.done("tracks", **track_stats)
+
+    if options.pose_graph:
+        poses, pg_stats = _scaled_pose_graph(graph, tracks, poses, options.pose_graph_loss)
+        stages.done("pose_graph", **pg_stats)
     triangulate(tracks, poses, refine=False)
     loose = options.init_max_error_deg * 3
     filter_stats = filter_tracks(tracks, poses, loose, options.min_tri_angle_deg, complete=False)
-    stages.done("tracks", **track_stats, points=filter_stats["points"])
-
-    if options.pose_graph:
-        lengths = edge_lengths(graph, tracks, poses)
-        if lengths:
-            rotations, centres = trans.pose_graph(graph, {i: p[0] for i, p in poses.items()}, _centres(poses), lengths)
-            poses = _poses(rotations, centres)
-        filter_tracks(tracks, poses, loose, options.min_tri_angle_deg, complete=False, retriangulate=True)
-        stages.done("pose_graph", edges_with_length=len(lengths))
+    stages.done("triangulation", points=filter_stats["points"])
 
     pixel_deg = 360.0 / max(w for w, _ in graph.sizes.values())
     bundle = options.bundle
@@ -346,7 +341,7 @@ def run_gtsam_mapper(database_path: str | os.PathLike, image_dir: str | os.PathL
                      progress: bool = True) -> tuple[pycolmap.Reconstruction | None, dict]:
     """Map a verified ERP database; returns (model or None, stats).
 
-    ``stats``: ``timings_s`` (seconds per stage: view_graph, rotations, translations, tracks, pose_graph,
+    ``stats``: ``timings_s`` (seconds per stage: view_graph, rotations, translations, tracks, pose_graph, triangulation,
     bundle_adjustment, output), ``counts`` (per stage), ``registered``, ``images``, ``points3D``, ``scale``,
     ``bundle_rounds`` (LM statistics) and ``mean_angular_error_deg``. ``image_dir`` (optional) colours the points.
     """

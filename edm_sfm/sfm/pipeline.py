@@ -46,6 +46,7 @@ class ReconstructOptions:
     max_error_px: float = 2.0  # two-view inlier threshold, pixels at the matching resolution
     min_inliers: int = 15
     scale_from: str | None = None  # gtsam mapper: "camera-height=1.6" or "distance=A,B,METRES"
+    pose_graph_loss: str = "huber"  # gtsam mapper: "huber" or "gnc"
     matcher_options: dict = field(default_factory=dict)
 
 
@@ -153,8 +154,8 @@ def _run_mapper(out: Path, images: Path, options: ReconstructOptions, progress: 
     if options.mapper == "gtsam":
         from .gtsam_mapper import GtsamMapperOptions, run_gtsam_mapper  # gtsam loads only when it is used
 
-        return run_gtsam_mapper(out / "database.db", images, GtsamMapperOptions(scale_from=options.scale_from),
-                                progress)
+        gtsam_options = GtsamMapperOptions(scale_from=options.scale_from, pose_graph_loss=options.pose_graph_loss)
+        return run_gtsam_mapper(out / "database.db", images, gtsam_options, progress)
     with tempfile.TemporaryDirectory(prefix=".mapper-", dir=out) as scratch:  # COLMAP's numbered models
         return run_mapper(out / "database.db", images, scratch, mapper=options.mapper.removeprefix("colmap-")), {}
 
@@ -166,6 +167,8 @@ def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions
         raise InputError(f"unknown mapper {options.mapper!r} (choose from: {', '.join(MAPPERS)})")
     if options.max_size is not None and options.max_size < 64:
         raise InputError(f"--max-size {options.max_size}: must be at least 64 pixels")
+    if options.pose_graph_loss not in ("huber", "gnc"):
+        raise InputError(f"pose graph loss {options.pose_graph_loss!r}: huber or gnc")
     if options.scale_from is not None:
         from .gtsam_mapper import parse_scale_from
 

@@ -82,13 +82,17 @@ def recover_positions(graph: ViewGraph, rotations: dict[int, np.ndarray], sigma_
 
 def pose_graph(graph: ViewGraph, rotations: dict[int, np.ndarray], centres: dict[int, np.ndarray],
                lengths: dict[tuple[int, int], float], sigma_rot_deg: float = 1.0,
-               sigma_trans: float = 0.05) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:
-    """Robust (Huber) Pose3 pose graph: each edge with a known length (from shared tracks) becomes a
+               sigma_trans: float = 0.05, robust: str = "huber") -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:
+    """Robust Pose3 pose graph: each edge with a known length (from shared tracks) becomes a
     ``BetweenFactorPose3`` of ``wTi^-1 wTj``. Returns refined (rotations cam_from_world, centres).
 
-    ``sigma_trans`` is relative to the edge length. The first node is fixed; every node has a weak prior at its
-    initial pose (10 x the median edge length, 0.5 rad), so nodes without a length edge stay put.
+    ``robust``: "huber" (Huber loss, Levenberg-Marquardt) or "gnc" (graduated non-convexity with a truncated
+    least-squares loss, ``GncLMOptimizer``: an edge is either used at full weight or not at all, for graphs with
+    many wrong edges). ``sigma_trans`` is relative to the edge length. The first node is fixed; every node has a
+    weak prior at its initial pose (10 x the median edge length, 0.5 rad), so nodes without a length edge stay put.
     """
+    if robust not in ("huber", "gnc"):
+        raise ValueError(f"pose graph loss {robust!r}: huber or gnc")
     nodes = sorted(centres)
     index = {n: k for k, n in enumerate(nodes)}
     huber = gtsam.noiseModel.mEstimator.Huber.Create(1.345)
@@ -100,16 +104,25 @@ def pose_graph(graph: ViewGraph, rotations: dict[int, np.ndarray], centres: dict
         # wTj^-1 wTi = cam_j_from_cam_i = (R_ij, t_ij * length); the factor measures wTi^-1 wTj (its inverse)
         j_from_i = gtsam.Pose3(gtsam.Rot3(edge.rotation), edge.translation * length)
         sig = np.r_[np.full(3, math.radians(sigma_rot_deg)), np.full(3, sigma_trans * length)]
-        noise = gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Diagonal.Sigmas(sig))
+        noise = gtsam.noiseModel.Diagonal.Sigmas(sig)
+        if robust == "huber":
+            noise = gtsam.noiseModel.Robust.Create(huber, noise)
         factors.add(gtsam.BetweenFactorPose3(index[i], index[j], j_from_i.inverse(), noise))
     values = gtsam.Values()
     for n in nodes:
         values.insert(index[n], gtsam.Pose3(gtsam.Rot3(rotations[n].T), centres[n]))
+    num_edges = factors.size()
     factors.add(gtsam.PriorFactorPose3(0, values.atPose3(0), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
     weak = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, 0.5), np.full(3, 10.0 * np.median(list(lengths.values())))])
     for n in nodes[1:]:
         factors.add(gtsam.PriorFactorPose3(index[n], values.atPose3(index[n]), weak))
-    result = gtsam.LevenbergMarquardtOptimizer(factors, values).optimize()
+    if robust == "gnc" and num_edges:
+        params = gtsam.GncLMParams()
+        params.setLossType(gtsam.GncLossType.TLS)
+        params.setKnownInliers(list(range(num_edges, factors.size())))  # the priors
+        result = gtsam.GncLMOptimizer(factors, values, params).optimize()
+    else:
+        result = gtsam.LevenbergMarquardtOptimizer(factors, values).optimize()
     poses = {n: result.atPose3(index[n]) for n in nodes}
     return ({n: p.rotation().matrix().T for n, p in poses.items()},
             {n: np.asarray(p.translation()) for n, p in poses.items()})

@@ -132,6 +132,17 @@ def prune_by_cycles(graph: ViewGraph, max_error_deg: float = 3.0) -> list[tuple[
         removed += drop
 
 
+def reachable(adj: dict[int, set[int]], start: int) -> set[int]:
+    """The nodes connected to ``start`` in an adjacency map (``start`` included)."""
+    comp, stack = {start}, [start]
+    while stack:
+        for n in adj.get(stack.pop(), ()):
+            if n not in comp:
+                comp.add(n)
+                stack.append(n)
+    return comp
+
+
 def largest_component(graph: ViewGraph) -> set[int]:
     """Image ids of the largest connected component (ties: the one with the smallest id)."""
     adj = graph.neighbours()
@@ -140,12 +151,7 @@ def largest_component(graph: ViewGraph) -> set[int]:
     for start in sorted(adj):
         if start in seen:
             continue
-        comp, stack = {start}, [start]
-        while stack:
-            for n in adj[stack.pop()]:
-                if n not in comp:
-                    comp.add(n)
-                    stack.append(n)
+        comp = reachable(adj, start)
         seen |= comp
         if len(comp) > len(best):
             best = comp
