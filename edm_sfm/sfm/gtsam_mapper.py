@@ -3,8 +3,8 @@
 Stages (timed in the returned stats): view graph (min support, rotation-cycle pruning, largest component) ->
 rotation averaging (Shonan + robust refinement) -> translation directions (MFAS, TranslationRecovery) -> tracks
 (union-find) -> baseline lengths from the tracks and a robust Pose3 pose graph on them -> ray triangulation ->
-bundle adjustment on bearings alternating with re-triangulation, track completion and outlier removal -> gauge
-and metric scale ->
+bundle adjustment on bearings alternating with re-triangulation, track completion and outlier removal ->
+resection of the images left out (then the tracks and bundle adjustment again) -> gauge and metric scale ->
 a ``pycolmap.Reconstruction`` (EQUIRECTANGULAR cameras, trivial rigs and frames, points with tracks and colours).
 
 Gauge: the first registered image (smallest id) is the world frame (R = I, centre 0). Scale (``scale_from``):
@@ -23,7 +23,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +37,7 @@ from edm_sfm.sfm import rotations as rot
 from edm_sfm.sfm import scales
 from edm_sfm.sfm import translations as trans
 from edm_sfm.sfm.bundle import BundleOptions, bundle_adjust, select_tracks
+from edm_sfm.sfm.resection import ResectionOptions, resect_missing
 from edm_sfm.sfm.tracks import Poses, Tracks, build_tracks, filter_tracks, triangulate
 from edm_sfm.sfm.view_graph import ViewGraph, keep_nodes, largest_component, load_view_graph, prune_by_cycles
 
@@ -90,10 +91,16 @@ class GtsamMapperOptions:
     min_tri_angle_deg: float = 1.0
     ba_rounds: int = 2  # rounds of BA + re-triangulation / filtering, then a final BA
     ba_tracks_per_image: int = 300  # tracks per image in the BA rounds (the longest); the rest are re-triangulated
-    ba_final_tracks_per_image: int = 5000  # ... and at least this many in the final BA (accuracy) ...
-    ba_final_track_budget: int = 200_000  # ... or more, while all images together stay within this many tracks
-    bundle: BundleOptions = field(default_factory=lambda: BundleOptions(sigma_deg=float("nan")))
+    ba_final_tracks_per_image: int = 5000  # ... and at least this many in the final BA ...
+    ba_final_track_budget: int = 0  # ... or more, while all images together stay within this many tracks
+    # Cauchy at 1 px (sigma nan = one ERP pixel at the equator): chosen on validation tours with EDM's dense matches,
+    # whose errors are structured and heavy-tailed (median position error 4.2 mm against 6.1 with Huber at 2 px
+    # and every track in the final BA, in half the time; see the notes of issue 5)
+    bundle: BundleOptions = field(default_factory=lambda: BundleOptions(sigma_deg=float("nan"), loss="cauchy",
+                                                                        loss_scale=1.0))
     min_observations: int = 15  # images with fewer used observations are not registered
+    resection_rounds: int = 2  # images left out, posed against the model's points (0: off), each round re-refined
+    resection: ResectionOptions = field(default_factory=ResectionOptions)
     scale_from: str | None = None
 
 
@@ -107,7 +114,7 @@ class _Stages:
 
     def done(self, name: str, **counts) -> None:
         now = time.perf_counter()
-        self.timings[name] = round(now - self._start, 4)
+        self.timings[name] = round(self.timings.get(name, 0.0) + now - self._start, 4)  # a repeated stage adds up
         self._start = now
         if counts:
             self.counts[name] = counts
@@ -356,6 +363,13 @@ def run_gtsam_mapper(database_path: str | os.PathLike, image_dir: str | os.PathL
     graph, poses = _global_poses(database_path, options, stages)
     if len(poses) >= 2:
         tracks, poses = _refine(graph, poses, options, stages)
+    for _ in range(options.resection_rounds if len(poses) >= 2 else 0):
+        counts = resect_missing(database_path, load_view_graph(database_path, options.min_inliers), graph, tracks,
+                                poses, options.resection)
+        stages.done("resection", **counts)
+        if not counts["registered"]:
+            break
+        tracks, poses = _refine(graph, poses, replace(options, pose_graph=False), stages)
     if len(poses) < 2:
         return None, {**stages.stats(), "registered": 0, "images": len(graph.names)}
 

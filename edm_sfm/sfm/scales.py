@@ -21,7 +21,7 @@ from scipy.sparse.linalg import spsolve
 
 from edm_sfm import sphere
 from edm_sfm.geometry import triangulate_midpoint
-from edm_sfm.sfm.tracks import Tracks
+from edm_sfm.sfm.tracks import Tracks, keypoint_tracks
 from edm_sfm.sfm.view_graph import ViewGraph, reachable
 
 Edge = tuple[int, int]
@@ -32,19 +32,10 @@ def _least_squares(a: sparse.csr_matrix, b: np.ndarray) -> np.ndarray:
     return np.atleast_1d(spsolve((a.T @ a).tocsc(), a.T @ b))
 
 
-def _track_index(graph: ViewGraph, tracks: Tracks) -> dict[int, np.ndarray]:
-    """Per image, keypoint index -> track id (-1: in no track)."""
-    out = {i: np.full(len(kps), -1, np.int64) for i, kps in graph.keypoints.items()}
-    for i in np.unique(tracks.image):
-        sel = tracks.image == i
-        out[int(i)][tracks.keypoint[sel]] = tracks.track[sel]
-    return out
-
-
 def unit_depths(graph: ViewGraph, tracks: Tracks, min_angle_deg: float = 2.0) -> dict[int, dict[Edge, tuple]]:
     """Per image ``a``, per baseline edge at ``a``: (track ids, depths from ``a``) of the edge's inlier matches
     triangulated with a unit baseline; only points in front of both cameras, seen under ``min_angle_deg`` or more."""
-    track_of = _track_index(graph, tracks)
+    track_of = keypoint_tracks(tracks, graph.keypoints)
     out: dict[int, dict[Edge, tuple]] = defaultdict(dict)
     min_cos = np.cos(np.radians(min_angle_deg))
     for (i, j), edge in graph.edges.items():

@@ -103,6 +103,16 @@ def build_tracks(graph: ViewGraph, images: set[int] | None = None) -> tuple[Trac
                     "observations": int(len(track))}
 
 
+def keypoint_tracks(tracks: Tracks, keypoints: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+    """Per image, keypoint index -> the track holding it (-1: none), for every image of ``keypoints``."""
+    out = {i: np.full(len(kps), -1, np.int64) for i, kps in keypoints.items()}
+    for i in np.unique(tracks.image):
+        if int(i) in out:
+            sel = tracks.image == i
+            out[int(i)][tracks.keypoint[sel]] = tracks.track[sel]
+    return out
+
+
 def _split_conflicts(labels: np.ndarray, conflicted: np.ndarray, rows: np.ndarray, cols: np.ndarray,
                      support: np.ndarray, node_image: np.ndarray) -> np.ndarray:
     """Relabel the nodes of ``conflicted`` components: a greedy union-find over their matches, the matches of
