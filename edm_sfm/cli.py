@@ -177,7 +177,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
                        "it and compare the poses with the ground truth after a similarity alignment.")
     p.add_argument("--out", type=Path, default=Path("edm-sfm-demo"), help="output folder (default %(default)s)")
     p.add_argument("--matcher", choices=MATCHERS, default="sift", help="matcher (default %(default)s)")
-    p.add_argument("--mapper", choices=MAPPERS, default="colmap-incremental", help="mapper (default %(default)s)")
+    p.add_argument("--mapper", choices=MAPPERS, default="gtsam", help="mapper (default %(default)s)")
     p.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
     p.set_defaults(func=_cmd_demo)
 

@@ -20,7 +20,7 @@ def estimated_poses(model_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]
     return registered_poses(pycolmap.Reconstruction(str(model_dir)))
 
 
-def run_demo(out: str | Path, matcher: str = "sift", mapper: str = "colmap-incremental", progress: bool = True) -> dict:
+def run_demo(out: str | Path, matcher: str = "sift", mapper: str = "gtsam", progress: bool = True) -> dict:
     """Render (once) and reconstruct the sample; returns the summary printed by the CLI."""
     out = Path(out)
     sample = out / "sample"

@@ -21,7 +21,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("images", type=Path)
     parser.add_argument("out", type=Path)
-    parser.add_argument("--mapper", default="colmap-incremental")
+    parser.add_argument("--mapper", default="gtsam")
     parser.add_argument("--mask-nadir", type=float, default=None)
     args = parser.parse_args()
 

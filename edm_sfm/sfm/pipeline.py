@@ -28,7 +28,7 @@ from ..matching.base import Matcher, Matches
 
 log = logging.getLogger(__name__)
 
-MAPPERS = ("colmap-incremental", "colmap-global", "gtsam")
+MAPPERS = ("gtsam", "colmap-incremental", "colmap-global")
 
 
 @dataclass
@@ -36,7 +36,7 @@ class ReconstructOptions:
     """Everything ``reconstruct`` can be told; the CLI flags map one to one."""
 
     matcher: str = "sift"
-    mapper: str = "colmap-incremental"
+    mapper: str = "gtsam"
     max_size: int | None = None  # matching width in pixels; None = full resolution
     mask_dir: Path | None = None
     mask_nadir: float | None = None  # degrees of the bottom cap to ignore
