@@ -363,9 +363,9 @@ def run_gtsam_mapper(database_path: str | os.PathLike, image_dir: str | os.PathL
     graph, poses = _global_poses(database_path, options, stages)
     if len(poses) >= 2:
         tracks, poses = _refine(graph, poses, options, stages)
+    full = load_view_graph(database_path, options.min_inliers) if options.resection_rounds else None
     for _ in range(options.resection_rounds if len(poses) >= 2 else 0):
-        counts = resect_missing(database_path, load_view_graph(database_path, options.min_inliers), graph, tracks,
-                                poses, options.resection)
+        counts = resect_missing(database_path, full, graph, tracks, poses, options.resection)
         stages.done("resection", **counts)
         if not counts["registered"]:
             break
