@@ -23,7 +23,7 @@ camera x right, y down, z forward; the model opens in COLMAP's GUI (File > Impor
 
 def _add_reconstruct(sub: argparse._SubParsersAction) -> None:
     from .matching import MATCHERS
-    from .sfm.pipeline import MAPPERS, ReconstructOptions
+    from .sfm.pipeline import MAPPERS, POSE_GRAPH_LOSSES, ReconstructOptions
 
     defaults = ReconstructOptions()
     p = sub.add_parser(
@@ -54,7 +54,7 @@ def _add_reconstruct(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scale-from", default=None, metavar="SPEC",
                    help="with --mapper gtsam: metric scale from camera-height=1.6 (metres above the floor) or "
                    "distance=NAME_A,NAME_B,METRES (default: median neighbour baseline = 1)")
-    p.add_argument("--pose-graph-loss", choices=("huber", "gnc"), default=defaults.pose_graph_loss,
+    p.add_argument("--pose-graph-loss", choices=POSE_GRAPH_LOSSES, default=defaults.pose_graph_loss,
                    help="with --mapper gtsam: robust loss of the pose graph; gnc (graduated non-convexity, truncated "
                    "least squares) ignores wrong pairs outright where many are wrong (default %(default)s)")
     _add_weights(p)
@@ -226,7 +226,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     from .bench.tour import register as register_tour
     from .bench.two_view import register as register_two_view
 
-    bench = sub.add_parser("bench", help="benchmarks that print numbers: two-view pose AUC, mappers, dense clouds, whole tours",
+    bench = sub.add_parser("bench", help="benchmarks that print numbers: two-view AUC, mappers, dense, whole tours",
                            description="Benchmarks on datasets with ground truth; each prints a table (or JSON).")
     benches = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK", required=True)
     register_two_view(benches)

@@ -66,6 +66,14 @@ def rotation_errors_deg(estimated: list[np.ndarray], reference: list[np.ndarray]
     return np.degrees(np.arccos(np.clip((np.trace(delta, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)))
 
 
+def _matched_centres(estimated: dict, reference: dict) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """The reference images that were estimated, with their estimated and reference centres (N, 3)."""
+    names = [name for name in reference if name in estimated]
+    est = np.array([camera_center(*estimated[n]) for n in names]).reshape(-1, 3)
+    ref = np.array([camera_center(*reference[n]) for n in names]).reshape(-1, 3)
+    return names, est, ref
+
+
 def evaluate_poses(
     estimated: dict[str, tuple[np.ndarray, np.ndarray]], reference: dict[str, tuple[np.ndarray, np.ndarray]]
 ) -> dict:
@@ -74,14 +82,12 @@ def evaluate_poses(
     Images of ``reference`` missing from ``estimated`` count as not registered (per-image entry None).
     Returns medians and maxima (nan when fewer than 3 images are registered) and the per-image errors.
     """
-    names = [name for name in reference if name in estimated]
+    names, est, ref = _matched_centres(estimated, reference)
     per_image: dict[str, dict | None] = {name: None for name in reference}
     summary = {"median_position_error": float("nan"), "max_position_error": float("nan"),
                "median_rotation_error_deg": float("nan")}
     if len(names) < 3:
         return {**summary, "per_image": per_image}
-    est = np.array([camera_center(*estimated[n]) for n in names])
-    ref = np.array([camera_center(*reference[n]) for n in names])
     scale, rotation, translation = align_sim3(est, ref)
     position = np.linalg.norm(apply_sim3(est, scale, rotation, translation) - ref, axis=1)
     angles = rotation_errors_deg([estimated[n][0] for n in names], [reference[n][0] for n in names])
@@ -113,7 +119,7 @@ def align_sim3_robust(src_points: np.ndarray, dst_points: np.ndarray, threshold:
         triplets = [(a, b, c) for a in range(n) for b in range(a + 1, n) for c in range(b + 1, n)]
     else:
         triplets = [rng.choice(n, 3, replace=False) for _ in range(trials)]
-    best = every & False
+    best = np.zeros(n, bool)
     for triplet in triplets:
         try:
             sim = align_sim3(src[list(triplet)], dst[list(triplet)])
@@ -138,15 +144,13 @@ def accurate_poses(estimated: dict[str, tuple[np.ndarray, np.ndarray]],
                    max_position_error: float, max_rotation_error_deg: float) -> dict:
     """How many images are *right*, not just registered: after :func:`align_sim3_robust` (threshold
     ``max_position_error``, reference units), the images whose centre is within ``max_position_error`` and whose
-    rotation is within ``max_rotation_error_deg`` of the reference (rotations aligned on the centre inliers). Returns ``accurate`` (count) and the median
-    position / rotation errors of those images (nan when none)."""
-    names = [name for name in reference if name in estimated]
+    rotation is within ``max_rotation_error_deg`` of the reference (rotations aligned on the centre inliers).
+    Returns ``accurate`` (count) and the median position / rotation errors of those images (nan when none)."""
+    names, est, ref = _matched_centres(estimated, reference)
     out = {"accurate": 0, "accurate_median_position_error": float("nan"),
            "accurate_median_rotation_error_deg": float("nan")}
     if len(names) < 3:
         return out
-    est = np.array([camera_center(*estimated[n]) for n in names])
-    ref = np.array([camera_center(*reference[n]) for n in names])
     sim, inliers = align_sim3_robust(est, ref, max_position_error)
     position = np.linalg.norm(apply_sim3(est, *sim) - ref, axis=1)
     angle = rotation_errors_deg([estimated[n][0] for n in names], [reference[n][0] for n in names], inliers)

@@ -23,6 +23,7 @@ import math
 import os
 import sys
 import time
+from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -92,7 +93,7 @@ class GtsamMapperOptions:
     ba_rounds: int = 2  # rounds of BA + re-triangulation / filtering, then a final BA
     ba_tracks_per_image: int = 300  # tracks per image in the BA rounds (the longest); the rest are re-triangulated
     ba_final_tracks_per_image: int = 5000  # ... and at least this many in the final BA ...
-    ba_final_track_budget: int = 0  # ... or more, while all images together stay within this many tracks
+    ba_final_track_budget: int = 0  # ... or more, while all images together stay within this many (0: off)
     # Cauchy at 1 px (sigma nan = one ERP pixel at the equator): chosen on validation tours with EDM's dense matches,
     # whose errors are structured and heavy-tailed (median position error 4.2 mm against 6.1 with Huber at 2 px
     # and every track in the final BA, in half the time; see the notes of issue 5)
@@ -285,11 +286,8 @@ def _scaled_pose_graph(graph: ViewGraph, tracks: Tracks, poses: Poses, loss: str
     if not lengths:
         return poses, stats
     rotations = {i: p[0] for i, p in poses.items()}
-    degree: dict[int, int] = {}
-    for e in lengths:
-        for n in e:
-            degree[n] = degree.get(n, 0) + 1
-    centres = scales.centres_from_lengths(graph, rotations, lengths, max(degree, key=degree.get))
+    degree = Counter(n for e in lengths for n in e)  # the centres are solved from the best-connected image
+    centres = scales.centres_from_lengths(graph, rotations, lengths, degree.most_common(1)[0][0])
     old = _centres(poses)
     common = sorted(set(centres) & set(old))
     if len(common) < 3:

@@ -29,6 +29,7 @@ from ..matching.base import Matcher, Matches
 log = logging.getLogger(__name__)
 
 MAPPERS = ("gtsam", "colmap-incremental", "colmap-global")
+POSE_GRAPH_LOSSES = ("huber", "gnc")  # of the gtsam mapper (edm_sfm.sfm.translations.pose_graph)
 
 
 @dataclass
@@ -167,8 +168,8 @@ def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions
         raise InputError(f"unknown mapper {options.mapper!r} (choose from: {', '.join(MAPPERS)})")
     if options.max_size is not None and options.max_size < 64:
         raise InputError(f"--max-size {options.max_size}: must be at least 64 pixels")
-    if options.pose_graph_loss not in ("huber", "gnc"):
-        raise InputError(f"pose graph loss {options.pose_graph_loss!r}: huber or gnc")
+    if options.pose_graph_loss not in POSE_GRAPH_LOSSES:
+        raise InputError(f"pose graph loss {options.pose_graph_loss!r}: choose from {', '.join(POSE_GRAPH_LOSSES)}")
     if options.scale_from is not None:
         from .gtsam_mapper import parse_scale_from
 

@@ -38,19 +38,17 @@ def _cameras(database_path: str | os.PathLike) -> dict[int, pycolmap.Camera]:
         return {int(im.image_id): cameras[int(im.camera_id)] for im in db.db.read_all_images()}
 
 
-def correspondences(full: ViewGraph, tracks: Tracks, poses: Poses, image: int,
-                    track_of: dict[int, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(pixels (M, 2) of ``image``, world points (M, 3)) through its verified pairs with posed images
-    (``track_of``: :func:`keypoint_tracks` of the posed images, when the caller has it)."""
+def correspondences(full: ViewGraph, tracks: Tracks, track_of: dict[int, np.ndarray],
+                    image: int) -> tuple[np.ndarray, np.ndarray]:
+    """(pixels (M, 2) of ``image``, world points (M, 3)) through its verified pairs with the images of
+    ``track_of`` (:func:`keypoint_tracks` of the posed images)."""
     valid = tracks.valid_tracks()
-    if track_of is None:
-        track_of = keypoint_tracks(tracks, {i: full.keypoints[i] for i in poses})
     pixels, points = [], []
     for (i, j), edge in full.edges.items():
         if image not in (i, j):
             continue
         other, mine, theirs = (j, 0, 1) if i == image else (i, 1, 0)
-        if other not in poses or other not in track_of:  # (an image posed in this round has no tracks yet)
+        if other not in track_of:  # not posed, or posed in this round (no tracks yet)
             continue
         t = track_of[other][edge.matches[:, theirs].astype(np.int64)]
         ok = t >= 0
@@ -83,7 +81,7 @@ def resect_missing(database_path: str | os.PathLike, full: ViewGraph, graph: Vie
     cameras = _cameras(database_path)
     track_of = keypoint_tracks(tracks, {i: full.keypoints[i] for i in poses})  # of the images posed before
     for image in sorted(set(full.names) - set(poses)):
-        pixels, points = correspondences(full, tracks, poses, image, track_of)
+        pixels, points = correspondences(full, tracks, track_of, image)
         if len(pixels) < options.min_inliers:
             continue
         tried += 1

@@ -22,7 +22,7 @@ from scipy.sparse.linalg import spsolve
 from edm_sfm import sphere
 from edm_sfm.geometry import triangulate_midpoint
 from edm_sfm.sfm.tracks import Tracks, keypoint_tracks
-from edm_sfm.sfm.view_graph import ViewGraph, reachable
+from edm_sfm.sfm.view_graph import ViewGraph, largest_set, reachable
 
 Edge = tuple[int, int]
 
@@ -77,21 +77,11 @@ def solve_lengths(ratios: list[tuple[Edge, Edge, float, int]], iterations: int =
     ``scale``), on the largest connected set of edges; each ratio weighted by the square root of its support."""
     if not ratios:
         return {}
-    parent: dict[Edge, Edge] = {}
-
-    def find(e: Edge) -> Edge:
-        parent.setdefault(e, e)
-        while parent[e] != e:
-            parent[e] = parent[parent[e]]
-            e = parent[e]
-        return e
-
+    adj: dict[Edge, set[Edge]] = defaultdict(set)
     for e, f, _, _ in ratios:
-        parent[find(e)] = find(f)
-    groups: dict[Edge, list[Edge]] = defaultdict(list)
-    for e in list(parent):
-        groups[find(e)].append(e)
-    edges = sorted(max(groups.values(), key=len))
+        adj[e].add(f)
+        adj[f].add(e)
+    edges = sorted(largest_set(adj))
     index = {e: k for k, e in enumerate(edges)}
     rows = [(index[e], index[f], r, np.sqrt(n)) for e, f, r, n in ratios if e in index and f in index]
     p, q = np.array([r[0] for r in rows] + [0]), np.array([r[1] for r in rows] + [0])

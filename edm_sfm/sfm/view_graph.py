@@ -132,7 +132,7 @@ def prune_by_cycles(graph: ViewGraph, max_error_deg: float = 3.0) -> list[tuple[
         removed += drop
 
 
-def reachable(adj: dict[int, set[int]], start: int) -> set[int]:
+def reachable(adj: dict, start) -> set:
     """The nodes connected to ``start`` in an adjacency map (``start`` included)."""
     comp, stack = {start}, [start]
     while stack:
@@ -145,9 +145,13 @@ def reachable(adj: dict[int, set[int]], start: int) -> set[int]:
 
 def largest_component(graph: ViewGraph) -> set[int]:
     """Image ids of the largest connected component (ties: the one with the smallest id)."""
-    adj = graph.neighbours()
-    seen: set[int] = set()
-    best: set[int] = set()
+    return largest_set(graph.neighbours())
+
+
+def largest_set(adj: dict) -> set:
+    """The largest connected set of nodes of an adjacency map (ties: the one holding the smallest node)."""
+    seen: set = set()
+    best: set = set()
     for start in sorted(adj):
         if start in seen:
             continue
