@@ -7,7 +7,9 @@ observation's noise is isotropic in ERP *pixels*; on the sphere that is an ellip
 This is the maximum-likelihood weighting for pixel noise (what COLMAP's pixel BA assumes), without COLMAP's
 stretching of residuals near the poles. ``noise="angular"`` weights every observation alike on the sphere.
 
-The scale gauge is left to Levenberg-Marquardt's damping; the mapper fixes the scale afterwards.
+Gauge: the first camera's pose is held by a prior and the distance from it to the farthest camera by a range
+constraint, so the normal equations are determinate (left to Levenberg-Marquardt's damping, the free scale made
+every iteration's first solves fail: ~3x the time on 100 panoramas). The mapper sets the metric scale afterwards.
 """
 
 from __future__ import annotations
@@ -100,12 +102,30 @@ def select_tracks(tracks: Tracks, per_image: int = 200) -> np.ndarray:
     return selected
 
 
+def scale_gauge(values: gtsam.Values, fixed: int, other: int) -> gtsam.CustomFactor:
+    """A factor that holds the distance between the centres of cameras ``fixed`` and ``other`` at its value in
+    ``values`` (the seventh gauge freedom; ``fixed``'s own pose is held by a prior)."""
+    origin = values.atSphericalCamera(_camera_key(fixed)).pose().translation()
+    key = _camera_key(other)
+    length = float(np.linalg.norm(values.atSphericalCamera(key).pose().translation() - origin))
+
+    def error(_factor, v: gtsam.Values, jacobians) -> np.ndarray:
+        pose = v.atSphericalCamera(key).pose()
+        offset = pose.translation() - origin
+        distance = float(np.linalg.norm(offset))
+        if jacobians is not None:  # Pose3 tangent (rotation, translation in the camera frame): dt = R dv
+            jacobians[0] = np.concatenate([np.zeros(3), offset / distance @ pose.rotation().matrix()])[None, :]
+        return np.array([distance - length])
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(1, 1e-6 * length), [key], error)
+
+
 def bundle_adjust(tracks: Tracks, poses: Poses, fixed: int, options: BundleOptions | None = None,
                   selection: np.ndarray | None = None) -> tuple[Poses, dict]:
     """Refine poses (cam_from_world) and ``tracks.points`` (in place) on the used observations of the
     ``selection`` tracks (bool, T; default all).
 
-    ``fixed`` is the image whose pose is held (the gauge). Returns the new poses and LM statistics.
+    ``fixed`` is the image whose pose is held, and the distance from it to the farthest camera (the gauge). Returns the new poses and LM statistics.
     """
     options = options or BundleOptions()
     used = tracks.used()
@@ -126,6 +146,11 @@ def bundle_adjust(tracks: Tracks, poses: Poses, fixed: int, options: BundleOptio
             gtsam.Unit3(tracks.bearing[k]), noise, _camera_key(int(tracks.image[k])), _point_key(int(tracks.track[k]))))
     factors.add(gtsam.PriorFactorSphericalCamera(_camera_key(fixed), values.atSphericalCamera(_camera_key(fixed)),
                                                  gtsam.noiseModel.Isotropic.Sigma(6, 1e-8)))
+    distance = {i: float(np.linalg.norm(poses[i][0].T @ poses[i][1] - poses[fixed][0].T @ poses[fixed][1]))
+                for i in images}
+    farthest = max(distance, key=distance.get)
+    if distance[farthest] > 0:
+        factors.add(scale_gauge(values, fixed, farthest))
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(options.max_iterations)
     params.setRelativeErrorTol(options.relative_error_tol)

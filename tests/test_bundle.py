@@ -1,0 +1,68 @@
+"""Bundle adjustment on bearings: the gauge (first camera and one distance held) and convergence."""
+
+import gtsam
+import numpy as np
+import pytest
+
+from edm_sfm.sfm.bundle import BundleOptions, bundle_adjust, scale_gauge
+from edm_sfm.sfm.tracks import Tracks
+
+
+def _scene(rng, cameras=5, points=300):
+    """Cameras on a line 1 m apart, points around them; observations as exact unit bearings."""
+    poses = {}
+    for i in range(cameras):
+        angle = 0.3 * i
+        R = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]])
+        centre = np.array([float(i), 0.1 * i, 0.0])
+        poses[i + 1] = (R, -R @ centre)
+    world = rng.uniform([-3, -2, -3], [cameras + 3, 2, 3], (points, 3))
+    rows = []
+    for i, (R, t) in poses.items():
+        x = world @ R.T + t
+        rows.append((np.arange(points), np.full(points, i), x / np.linalg.norm(x, axis=1, keepdims=True)))
+    track, image, bearing = (np.concatenate(parts) for parts in zip(*rows))
+    tracks = Tracks(track=track, image=image, keypoint=track.copy(), bearing=bearing,
+                    active=np.ones(len(track), bool), points=world.copy())
+    return tracks, poses, world
+
+
+def test_scale_gauge_jacobian_matches_a_numerical_derivative():
+    values = gtsam.Values()
+    values.insert(gtsam.symbol("c", 1), gtsam.SphericalCamera(gtsam.Pose3()))
+    pose = gtsam.Pose3(gtsam.Rot3.Ypr(0.4, -0.2, 0.1), np.array([2.0, -0.5, 1.0]))
+    values.insert(gtsam.symbol("c", 2), gtsam.SphericalCamera(pose))
+    factor = scale_gauge(values, 1, 2)
+    analytic = factor.linearize(values).jacobian()[0]  # whitened: (1, 6) / sigma
+    sigma = 1e-6 * np.linalg.norm([2.0, -0.5, 1.0])
+    numeric = np.zeros(6)
+    for k in range(6):
+        step = np.zeros(6)
+        step[k] = 1e-6
+        moved = gtsam.Values()
+        moved.insert(gtsam.symbol("c", 1), values.atSphericalCamera(gtsam.symbol("c", 1)))
+        moved.insert(gtsam.symbol("c", 2), gtsam.SphericalCamera(pose.retract(step)))
+        numeric[k] = (factor.unwhitenedError(moved)[0] - factor.unwhitenedError(values)[0]) / 1e-6
+    assert np.allclose(analytic[0] * sigma, numeric, atol=1e-5)
+    assert factor.unwhitenedError(values)[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_bundle_adjustment_holds_the_gauge_and_recovers_perturbed_poses():
+    rng = np.random.default_rng(4)
+    tracks, truth, world = _scene(rng)
+    start = {}
+    for i, (R, t) in truth.items():
+        noise = np.zeros(3) if i == 1 else rng.normal(0, 0.02, 3)
+        start[i] = (R, t + noise)
+    tracks.points += rng.normal(0, 0.02, tracks.points.shape)
+    far = max(start, key=lambda i: np.linalg.norm(start[i][0].T @ start[i][1]))
+    before = np.linalg.norm(start[far][0].T @ start[far][1])  # camera 1 is at the origin
+    options = BundleOptions(sigma_deg=0.05, noise="angular", loss="none")
+    poses, stats = bundle_adjust(tracks, start, 1, options)
+    centre = {i: -R.T @ t for i, (R, t) in poses.items()}
+    assert np.linalg.norm(centre[1]) < 1e-9  # the first camera is held
+    assert np.linalg.norm(centre[far]) == pytest.approx(before, rel=1e-6)  # ... and the scale
+    scale = before / np.linalg.norm(-truth[far][0].T @ truth[far][1])
+    for i, (R, t) in truth.items():
+        assert np.allclose(centre[i], scale * (-R.T @ t), atol=1e-6)
+    assert stats["final_error"] < 1e-8 * stats["initial_error"]
