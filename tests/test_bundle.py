@@ -4,7 +4,8 @@ import gtsam
 import numpy as np
 import pytest
 
-from edm_sfm.sfm.bundle import BundleOptions, bundle_adjust, scale_gauge
+from edm_sfm.sfm.bundle import (HEAVY_TAIL_FRACTION, BundleOptions, bundle_adjust, heavy_tail_fraction,
+                              residual_sigmas, scale_gauge)
 from edm_sfm.sfm.tracks import Tracks
 
 
@@ -66,3 +67,30 @@ def test_bundle_adjustment_holds_the_gauge_and_recovers_perturbed_poses():
     for i, (R, t) in truth.items():
         assert np.allclose(centre[i], scale * (-R.T @ t), atol=1e-6)
     assert stats["final_error"] < 1e-8 * stats["initial_error"]
+
+
+def _noisy(tracks, rng, sigma, outliers=0.0):
+    """Bearings moved by Gaussian angular noise of ``sigma`` radians; a fraction ``outliers`` by 8 sigma more."""
+    noise = rng.normal(0, sigma, tracks.bearing.shape)
+    wild = rng.random(len(noise)) < outliers
+    noise[wild] *= 8
+    moved = tracks.bearing + noise
+    tracks.bearing = moved / np.linalg.norm(moved, axis=1, keepdims=True)
+    return tracks
+
+
+def test_residual_sigmas_measure_the_noise_and_the_tail_tells_gaussian_from_heavy_tailed():
+    sigma = np.radians(0.05)
+    options = BundleOptions(sigma_deg=0.05, noise="angular")
+    rng = np.random.default_rng(5)
+    tracks, poses, _ = _scene(rng)
+    norms = residual_sigmas(_noisy(tracks, rng, sigma), poses, options)  # at the true points: the noise itself
+    assert np.median(norms) == pytest.approx(np.sqrt(2 * np.log(2)), rel=0.05)  # Rayleigh median, ~0.82 of 3-D
+    assert heavy_tail_fraction(norms) < HEAVY_TAIL_FRACTION
+    heavy, _, _ = _scene(np.random.default_rng(5))
+    norms = residual_sigmas(_noisy(heavy, rng, sigma, outliers=0.05), poses, options)
+    assert heavy_tail_fraction(norms) > HEAVY_TAIL_FRACTION
+    # pixel noise: the same longitude error weighs more off the equator (east-west sigma shrinks with cos φ)
+    angular = residual_sigmas(tracks, poses, options)
+    pixel = residual_sigmas(tracks, poses, BundleOptions(sigma_deg=0.05, noise="pixel"))
+    assert np.all(pixel >= angular - 1e-9) and np.median(pixel) > np.median(angular)

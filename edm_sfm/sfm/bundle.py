@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from edm_sfm.sfm.tracks import Poses, Tracks
+from edm_sfm import sphere
+from edm_sfm.sfm.tracks import Poses, Tracks, points_in_cameras
 
 
 @dataclass
@@ -30,7 +31,7 @@ class BundleOptions:
     loss: str = "huber"  # "huber" | "cauchy" | "none"
     loss_scale: float = 2.0  # in sigmas
     max_iterations: int = 50
-    relative_error_tol: float = 1e-5
+    relative_error_tol: float = 1e-4  # 1e-5: one more LM iteration for the same poses (within 1 % on bench sfm)
 
 
 MIN_COS_LATITUDE = 0.1  # east-west sigma floor near the poles (beyond ~84° of latitude)
@@ -67,6 +68,34 @@ def observation_noise(bearings: np.ndarray, options: BundleOptions) -> list:
         raise ValueError(f"unknown noise model {options.noise!r} (pixel or angular)")
     return [_robust(options, gtsam.noiseModel.Gaussian.Covariance(c))
             for c in pixel_noise_covariances(bearings, sigma)]
+
+
+def residual_sigmas(tracks: Tracks, poses: Poses, options: BundleOptions,
+                    selection: np.ndarray | None = None) -> np.ndarray:
+    """Whitened residual norms, in sigmas of ``options``' noise model, of the used observations (of the
+    ``selection`` tracks): longitude and latitude differences, the longitude one scaled to the model's east-west
+    sigma (pixel noise: σ max(cos φ, 0.1) / cos φ in longitude; angular noise: σ / cos φ)."""
+    used = tracks.used() if selection is None else tracks.used() & selection[tracks.track]
+    rows = np.flatnonzero(used)
+    theta, phi = sphere.bearing_to_angles(tracks.bearing[rows])
+    theta_hat, phi_hat = sphere.bearing_to_angles(points_in_cameras(tracks, poses, rows))
+    cos_lat = np.cos(phi)
+    east_scale = np.maximum(cos_lat, MIN_COS_LATITUDE) if options.noise == "pixel" else np.ones_like(cos_lat)
+    east = sphere.wrap_difference(theta_hat - theta, 2 * math.pi) * cos_lat / east_scale
+    return np.hypot(east, phi_hat - phi) / math.radians(options.sigma_deg)
+
+
+HEAVY_TAIL_MULTIPLE = 4.0  # a residual beyond 4x the median ...
+HEAVY_TAIL_FRACTION = 0.005  # ... in more than 0.5 % of observations: heavy-tailed
+
+
+def heavy_tail_fraction(residuals: np.ndarray) -> float:
+    """Fraction of residual norms beyond :data:`HEAVY_TAIL_MULTIPLE` times their median: 2^-16 (0.002 %) for 2-D
+    Gaussian noise (Rayleigh norms); after the mapper's BA rounds, under 0.01 % on bench sfm's scenes and 2-3 %
+    with EDM's matches on rendered tours (measured in the notes of issue 5)."""
+    if len(residuals) == 0:
+        return 0.0
+    return float(np.mean(residuals > HEAVY_TAIL_MULTIPLE * np.median(residuals)))
 
 
 def _camera_key(image_id: int) -> int:

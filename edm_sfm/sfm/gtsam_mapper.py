@@ -37,7 +37,8 @@ from edm_sfm.evaluation import align_sim3, apply_sim3
 from edm_sfm.sfm import rotations as rot
 from edm_sfm.sfm import scales
 from edm_sfm.sfm import translations as trans
-from edm_sfm.sfm.bundle import BundleOptions, bundle_adjust, select_tracks
+from edm_sfm.sfm.bundle import (HEAVY_TAIL_FRACTION, BundleOptions, bundle_adjust, heavy_tail_fraction,
+                                residual_sigmas, select_tracks)
 from edm_sfm.sfm.resection import ResectionOptions, resect_missing
 from edm_sfm.sfm.tracks import Poses, Tracks, build_tracks, filter_tracks, triangulate
 from edm_sfm.sfm.view_graph import ViewGraph, keep_nodes, largest_component, load_view_graph, prune_by_cycles
@@ -94,11 +95,14 @@ class GtsamMapperOptions:
     ba_tracks_per_image: int = 300  # tracks per image in the BA rounds (the longest); the rest are re-triangulated
     ba_final_tracks_per_image: int = 5000  # ... and at least this many in the final BA ...
     ba_final_track_budget: int = 0  # ... or more, while all images together stay within this many (0: off)
-    # Cauchy at 1 px (sigma nan = one ERP pixel at the equator): chosen on validation tours with EDM's dense matches,
-    # whose errors are structured and heavy-tailed (median position error 4.2 mm against 6.1 with Huber at 2 px
-    # and every track in the final BA, in half the time; see the notes of issue 5)
-    bundle: BundleOptions = field(default_factory=lambda: BundleOptions(sigma_deg=float("nan"), loss="cauchy",
-                                                                        loss_scale=1.0))
+    # the BA rounds and, for residuals like Gaussian noise, the final BA: Huber at 2 sigma (sigma nan = one ERP pixel
+    # at the equator); where the residuals after the rounds are heavy-tailed (bundle.heavy_tail_fraction), as with
+    # SIFT's and EDM's matches on rendered tours, the final BA uses Cauchy at 1 px: chosen on validation tours
+    # (see the notes of issue 5); None: always ``bundle``
+    bundle: BundleOptions = field(default_factory=lambda: BundleOptions(sigma_deg=float("nan"), loss="huber",
+                                                                        loss_scale=2.0))
+    heavy_tailed_bundle: BundleOptions | None = field(default_factory=lambda: BundleOptions(
+        sigma_deg=float("nan"), loss="cauchy", loss_scale=1.0))
     min_observations: int = 15  # images with fewer used observations are not registered
     resection_rounds: int = 2  # images left out, posed against the model's points (0: off), each round re-refined
     resection: ResectionOptions = field(default_factory=ResectionOptions)
@@ -111,6 +115,7 @@ class _Stages:
     def __init__(self, progress: bool):
         self.progress, self.timings, self.counts = progress, {}, {}
         self.rounds: list[dict] = []  # bundle-adjustment statistics
+        self.loss: dict = {}  # the final BA's loss and why
         self._start = time.perf_counter()
 
     def done(self, name: str, **counts) -> None:
@@ -300,6 +305,19 @@ def _scaled_pose_graph(graph: ViewGraph, tracks: Tracks, poses: Poses, loss: str
     return _poses(rotations, centres), stats
 
 
+def _with_sigma(bundle: BundleOptions, pixel_deg: float) -> BundleOptions:
+    """``bundle`` with an unset (NaN) sigma replaced by one ERP pixel at the equator."""
+    return bundle if math.isfinite(bundle.sigma_deg) else replace(bundle, sigma_deg=pixel_deg)
+
+
+def _final_bundle(tracks: Tracks, poses: Poses, selection: np.ndarray, rounds: BundleOptions,
+                  heavy: BundleOptions | None, pixel_deg: float) -> tuple[BundleOptions, dict]:
+    """The final BA's options: ``heavy`` if the residuals of the rounds' tracks are heavy-tailed, else ``rounds``."""
+    tail = heavy_tail_fraction(residual_sigmas(tracks, poses, rounds, selection))
+    chosen = _with_sigma(heavy, pixel_deg) if heavy is not None and tail > HEAVY_TAIL_FRACTION else rounds
+    return chosen, {"final": chosen.loss, "loss_scale": chosen.loss_scale, "heavy_tail_fraction": round(tail, 5)}
+
+
 def _refine(graph: ViewGraph, poses: Poses, options: GtsamMapperOptions, stages: _Stages) -> tuple[Tracks, Poses]:
     """Tracks, the track-scaled pose graph, and bundle adjustment rounds with re-triangulation, completion and
     outlier gates shrinking from ``init_max_error_deg`` to ``max_error_px``."""
@@ -315,14 +333,14 @@ def _refine(graph: ViewGraph, poses: Poses, options: GtsamMapperOptions, stages:
     stages.done("triangulation", points=filter_stats["points"])
 
     pixel_deg = 360.0 / max(w for w, _ in graph.sizes.values())
-    bundle = options.bundle
-    if not math.isfinite(bundle.sigma_deg):
-        bundle = BundleOptions(**{**bundle.__dict__, "sigma_deg": pixel_deg})
+    bundle = _with_sigma(options.bundle, pixel_deg)
     gates = np.geomspace(options.init_max_error_deg, options.max_error_px * pixel_deg, max(options.ba_rounds, 1))
     filter_tracks(tracks, poses, gates[0], options.min_tri_angle_deg)
     rounds = []
     final_per_image = max(options.ba_final_tracks_per_image, options.ba_final_track_budget // max(len(poses), 1))
     for gate in [*gates, None]:  # the last round only adjusts, on more tracks
+        if gate is None:
+            bundle, stages.loss = _final_bundle(tracks, poses, selection, bundle, options.heavy_tailed_bundle, pixel_deg)
         per_image = options.ba_tracks_per_image if gate is not None else final_per_image
         selection = select_tracks(tracks, per_image)
         poses, stats = bundle_adjust(tracks, poses, min(poses), bundle, selection)
@@ -336,7 +354,8 @@ def _refine(graph: ViewGraph, poses: Poses, options: GtsamMapperOptions, stages:
     filter_tracks(tracks, poses, float(gates[-1]), options.min_tri_angle_deg, complete=False,
                   retriangulate=~selection, refine=True)
     stages.done("bundle_adjustment", rounds=len(rounds), points=int(tracks.valid_tracks().sum()),
-                observations=int(tracks.used().sum()), registered=len(poses))
+                observations=int(tracks.used().sum()), registered=len(poses), final_loss=stages.loss["final"],
+                heavy_tail_fraction=stages.loss["heavy_tail_fraction"])
     stages.rounds = rounds
     return tracks, poses
 
@@ -348,7 +367,7 @@ def run_gtsam_mapper(database_path: str | os.PathLike, image_dir: str | os.PathL
 
     ``stats``: ``timings_s`` (seconds per stage: view_graph, rotations, translations, tracks, pose_graph, triangulation,
     bundle_adjustment, output), ``counts`` (per stage), ``registered``, ``images``, ``points3D``, ``scale``,
-    ``bundle_rounds`` (LM statistics) and ``mean_angular_error_deg``. ``image_dir`` (optional) colours the points.
+    ``bundle_rounds`` (LM statistics), ``bundle_loss`` (the final BA's loss and the residual tail that chose it) and ``mean_angular_error_deg``. ``image_dir`` (optional) colours the points.
     """
     options = options or GtsamMapperOptions()
     scale = parse_scale_from(options.scale_from)
@@ -380,7 +399,7 @@ def run_gtsam_mapper(database_path: str | os.PathLike, image_dir: str | os.PathL
                 mean_reprojection_error_px=round(reconstruction.compute_mean_reprojection_error(), 4))
     return reconstruction, {**stages.stats(), "registered": reconstruction.num_reg_images(), "images": len(graph.names),
                             "points3D": reconstruction.num_points3D(), "scale": scale_stats,
-                            "bundle_rounds": stages.rounds, "mean_angular_error_deg": mean_angular_error_deg(reconstruction)}
+                            "bundle_rounds": stages.rounds, "bundle_loss": stages.loss, "mean_angular_error_deg": mean_angular_error_deg(reconstruction)}
 
 
 def mean_angular_error_deg(reconstruction: pycolmap.Reconstruction) -> float:

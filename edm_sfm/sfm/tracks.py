@@ -158,11 +158,16 @@ def _pose_arrays(poses: Poses, image: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return R[k], t[k]
 
 
+def points_in_cameras(tracks: Tracks, poses: Poses, rows: np.ndarray | None = None) -> np.ndarray:
+    """Each observation's point (K, 3) in its camera's frame (NaN if no point); ``rows`` selects observations."""
+    rows = np.arange(len(tracks.track)) if rows is None else rows
+    R, t = _pose_arrays(poses, tracks.image[rows])
+    return np.einsum("kij,kj->ki", R, tracks.points[tracks.track[rows]]) + t
+
+
 def observation_errors_deg(tracks: Tracks, poses: Poses) -> np.ndarray:
     """Angle (degrees) between each observation's bearing and the direction to its point (NaN if no point)."""
-    R, t = _pose_arrays(poses, tracks.image)
-    x = np.einsum("kij,kj->ki", R, tracks.points[tracks.track]) + t
-    return np.degrees(sphere.angle_between(x, tracks.bearing))
+    return np.degrees(sphere.angle_between(points_in_cameras(tracks, poses), tracks.bearing))
 
 
 def triangulate(tracks: Tracks, poses: Poses, refine: bool = True, selection: np.ndarray | None = None) -> None:
