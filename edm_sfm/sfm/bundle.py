@@ -9,7 +9,10 @@ stretching of residuals near the poles. ``noise="angular"`` weights every observ
 
 Gauge: the first camera's pose is held by a prior and the distance from it to the farthest camera by a range
 constraint, so the normal equations are determinate (left to Levenberg-Marquardt's damping, the free scale made
-every iteration's first solves fail: ~3x the time on 100 panoramas). The mapper sets the metric scale afterwards.
+every iteration's first solves fail: 1.5x the time on 100 panoramas). The mapper sets the metric scale afterwards.
+
+Loss: Huber suits Gaussian keypoint noise, Cauchy the heavy-tailed, structured errors of real matches;
+:func:`heavy_tail_fraction` of :func:`residual_sigmas` tells them apart (the mapper's choice).
 """
 
 from __future__ import annotations
@@ -91,8 +94,8 @@ HEAVY_TAIL_FRACTION = 0.005  # ... in more than 0.5 % of observations: heavy-tai
 
 def heavy_tail_fraction(residuals: np.ndarray) -> float:
     """Fraction of residual norms beyond :data:`HEAVY_TAIL_MULTIPLE` times their median: 2^-16 (0.002 %) for 2-D
-    Gaussian noise (Rayleigh norms); after the mapper's BA rounds, under 0.01 % on bench sfm's scenes and 2-3 %
-    with EDM's matches on rendered tours (measured in the notes of issue 5)."""
+    Gaussian noise (Rayleigh norms); after the mapper's first BA round at most 0.2 % on bench sfm's scenes and
+    3.5-10 % with SIFT's and EDM's matches on rendered walk-throughs (measured in the notes of issue 5)."""
     if len(residuals) == 0:
         return 0.0
     return float(np.mean(residuals > HEAVY_TAIL_MULTIPLE * np.median(residuals)))

@@ -95,14 +95,14 @@ class GtsamMapperOptions:
     ba_tracks_per_image: int = 300  # tracks per image in the BA rounds (the longest); the rest are re-triangulated
     ba_final_tracks_per_image: int = 5000  # ... and at least this many in the final BA ...
     ba_final_track_budget: int = 0  # ... or more, while all images together stay within this many (0: off)
-    # the BA rounds and, for residuals like Gaussian noise, the final BA: Huber at 2 sigma (sigma nan = one ERP pixel
-    # at the equator); where the residuals after the rounds are heavy-tailed (bundle.heavy_tail_fraction), as with
-    # SIFT's and EDM's matches on rendered tours, the final BA uses Cauchy at 1 px: chosen on validation tours
-    # (see the notes of issue 5); None: always ``bundle``
-    bundle: BundleOptions = field(default_factory=lambda: BundleOptions(sigma_deg=float("nan"), loss="huber",
-                                                                        loss_scale=2.0))
-    heavy_tailed_bundle: BundleOptions | None = field(default_factory=lambda: BundleOptions(
-        sigma_deg=float("nan"), loss="cauchy", loss_scale=1.0))
+    # the first BA round, and the others where its residuals are heavy-tailed (bundle.heavy_tail_fraction), as with
+    # SIFT's and EDM's matches on rendered tours: Cauchy at 1 px (sigma nan = one ERP pixel at the equator), chosen
+    # on validation tours; where they look like Gaussian noise (bench sfm's keypoints) the later rounds and the
+    # final BA use ``gaussian_bundle``, Huber at 2 px (see the notes of issue 5); None: always ``bundle``
+    bundle: BundleOptions = field(default_factory=lambda: BundleOptions(sigma_deg=float("nan"), loss="cauchy",
+                                                                        loss_scale=1.0))
+    gaussian_bundle: BundleOptions | None = field(default_factory=lambda: BundleOptions(
+        sigma_deg=float("nan"), loss="huber", loss_scale=2.0))
     min_observations: int = 15  # images with fewer used observations are not registered
     resection_rounds: int = 2  # images left out, posed against the model's points (0: off), each round re-refined
     resection: ResectionOptions = field(default_factory=ResectionOptions)
@@ -115,7 +115,7 @@ class _Stages:
     def __init__(self, progress: bool):
         self.progress, self.timings, self.counts = progress, {}, {}
         self.rounds: list[dict] = []  # bundle-adjustment statistics
-        self.loss: dict = {}  # the final BA's loss and why
+        self.loss: dict = {}  # the later BAs' loss and the residual tail that chose it
         self._start = time.perf_counter()
 
     def done(self, name: str, **counts) -> None:
@@ -310,11 +310,13 @@ def _with_sigma(bundle: BundleOptions, pixel_deg: float) -> BundleOptions:
     return bundle if math.isfinite(bundle.sigma_deg) else replace(bundle, sigma_deg=pixel_deg)
 
 
-def _final_bundle(tracks: Tracks, poses: Poses, selection: np.ndarray, rounds: BundleOptions,
-                  heavy: BundleOptions | None, pixel_deg: float) -> tuple[BundleOptions, dict]:
-    """The final BA's options: ``heavy`` if the residuals of the rounds' tracks are heavy-tailed, else ``rounds``."""
-    tail = heavy_tail_fraction(residual_sigmas(tracks, poses, rounds, selection))
-    chosen = _with_sigma(heavy, pixel_deg) if heavy is not None and tail > HEAVY_TAIL_FRACTION else rounds
+def _choose_bundle(tracks: Tracks, poses: Poses, selection: np.ndarray, first: BundleOptions,
+                   gaussian: BundleOptions | None, pixel_deg: float, gate_px: float) -> tuple[BundleOptions, dict]:
+    """The later BAs' options: ``gaussian`` unless the residuals of the first round's tracks within the final gate
+    are heavy-tailed (:func:`heavy_tail_fraction`), then ``first``."""
+    residuals = residual_sigmas(tracks, poses, first, selection) * (first.sigma_deg / pixel_deg)  # ERP pixels
+    tail = heavy_tail_fraction(residuals[residuals <= gate_px])
+    chosen = _with_sigma(gaussian, pixel_deg) if gaussian is not None and tail <= HEAVY_TAIL_FRACTION else first
     return chosen, {"final": chosen.loss, "loss_scale": chosen.loss_scale, "heavy_tail_fraction": round(tail, 5)}
 
 
@@ -338,9 +340,7 @@ def _refine(graph: ViewGraph, poses: Poses, options: GtsamMapperOptions, stages:
     filter_tracks(tracks, poses, gates[0], options.min_tri_angle_deg)
     rounds = []
     final_per_image = max(options.ba_final_tracks_per_image, options.ba_final_track_budget // max(len(poses), 1))
-    for gate in [*gates, None]:  # the last round only adjusts, on more tracks
-        if gate is None:
-            bundle, stages.loss = _final_bundle(tracks, poses, selection, bundle, options.heavy_tailed_bundle, pixel_deg)
+    for k, gate in enumerate([*gates, None]):  # the last round only adjusts, on more tracks
         per_image = options.ba_tracks_per_image if gate is not None else final_per_image
         selection = select_tracks(tracks, per_image)
         poses, stats = bundle_adjust(tracks, poses, min(poses), bundle, selection)
@@ -350,6 +350,9 @@ def _refine(graph: ViewGraph, poses: Poses, options: GtsamMapperOptions, stages:
             poses = _drop_weak_images(tracks, poses, options.min_observations)
             if len(poses) < 2:
                 return tracks, {}
+        if k == 0:  # the first round's residuals choose the loss of the others
+            bundle, stages.loss = _choose_bundle(tracks, poses, selection, bundle, options.gaussian_bundle,
+                                                 pixel_deg, options.max_error_px)
         rounds.append(stats)
     filter_tracks(tracks, poses, float(gates[-1]), options.min_tri_angle_deg, complete=False,
                   retriangulate=~selection, refine=True)
@@ -367,7 +370,7 @@ def run_gtsam_mapper(database_path: str | os.PathLike, image_dir: str | os.PathL
 
     ``stats``: ``timings_s`` (seconds per stage: view_graph, rotations, translations, tracks, pose_graph, triangulation,
     bundle_adjustment, output), ``counts`` (per stage), ``registered``, ``images``, ``points3D``, ``scale``,
-    ``bundle_rounds`` (LM statistics), ``bundle_loss`` (the final BA's loss and the residual tail that chose it) and ``mean_angular_error_deg``. ``image_dir`` (optional) colours the points.
+    ``bundle_rounds`` (LM statistics), ``bundle_loss`` (the later BAs' loss and the residual tail that chose it) and ``mean_angular_error_deg``. ``image_dir`` (optional) colours the points.
     """
     options = options or GtsamMapperOptions()
     scale = parse_scale_from(options.scale_from)
