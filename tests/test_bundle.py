@@ -94,3 +94,26 @@ def test_residual_sigmas_measure_the_noise_and_the_tail_tells_gaussian_from_heav
     angular = residual_sigmas(tracks, poses, options)
     pixel = residual_sigmas(tracks, poses, BundleOptions(sigma_deg=0.05, noise="pixel"))
     assert np.all(pixel >= angular - 1e-9) and np.median(pixel) > np.median(angular)
+
+
+def test_residual_sigmas_equal_gtsams_whitened_error_under_the_pixel_noise_model():
+    from edm_sfm import sphere
+    from edm_sfm.sfm.bundle import observation_noise
+
+    rng = np.random.default_rng(6)
+    tracks, poses, _ = _scene(rng, cameras=3, points=200)
+    _noisy(tracks, rng, np.radians(0.05))
+    options = BundleOptions(sigma_deg=0.05, noise="pixel", loss="none")
+    ours = residual_sigmas(tracks, poses, options)
+    _, lat = sphere.bearing_to_angles(tracks.bearing)
+    values = gtsam.Values()
+    for i, (R, t) in poses.items():
+        values.insert(gtsam.symbol("c", i), gtsam.SphericalCamera(gtsam.Pose3(gtsam.Rot3(R.T), -R.T @ t)))
+    for p, point in enumerate(tracks.points):
+        values.insert(gtsam.symbol("p", p), point)
+    theirs = np.array([np.linalg.norm(gtsam.GeneralSFMFactorSphericalCamera(
+        gtsam.Unit3(tracks.bearing[k]), noise, gtsam.symbol("c", int(tracks.image[k])),
+        gtsam.symbol("p", int(tracks.track[k]))).whitenedError(values))
+        for k, noise in enumerate(observation_noise(tracks.bearing, options))])
+    near = np.abs(lat) < np.radians(70)
+    assert np.allclose(ours[near], theirs[near], rtol=0.02, atol=1e-3)

@@ -38,12 +38,12 @@ def test_registers_all_with_accurate_poses(mapped):
     assert ev["median_rotation_error_deg"] < 0.2
     assert stats["mean_angular_error_deg"] < 0.3
     assert set(stats["timings_s"]) >= {"view_graph", "rotations", "translations", "tracks", "bundle_adjustment"}
-    assert stats["bundle_loss"]["final"] == "huber"  # Gaussian keypoint noise: no heavy tail after the rounds
+    assert stats["bundle_loss"]["final"] == "huber"  # Gaussian keypoint noise: no heavy tail after the first round
 
 
 def test_heavy_tailed_matches_get_the_cauchy_final_bundle_adjustment(database, tmp_path):
-    """A tenth of the inlier keypoints moved by 3 px more (like a dense matcher's structured errors): the residuals
-    after the BA rounds are heavy-tailed, so the final BA switches to the Cauchy loss."""
+    """Every keypoint moved by 1 px noise and a tenth by 6 px more (like a dense matcher's structured errors): the
+    residuals after the first (Cauchy) round are heavy-tailed, so the later rounds and the final BA keep Cauchy."""
     import shutil
 
     from edm_sfm.colmap.database import ErpDatabase
@@ -54,8 +54,9 @@ def test_heavy_tailed_matches_get_the_cauchy_final_bundle_adjustment(database, t
     with ErpDatabase(path) as db:
         for image_id in db.image_sizes():
             keypoints = db.keypoints(image_id).copy()
+            keypoints += rng.normal(0, 1.0, keypoints.shape)
             moved = rng.random(len(keypoints)) < 0.1
-            keypoints[moved] += rng.normal(0, 3.0, (int(moved.sum()), 2))
+            keypoints[moved] += rng.normal(0, 6.0, (int(moved.sum()), 2))
             db.set_keypoints(image_id, keypoints)
     rec, stats = run_gtsam_mapper(path, None, progress=False)
     assert stats["bundle_loss"]["final"] == "cauchy" and stats["bundle_loss"]["heavy_tail_fraction"] > 0.005

@@ -104,7 +104,9 @@ class GtsamMapperOptions:
     gaussian_bundle: BundleOptions | None = field(default_factory=lambda: BundleOptions(
         sigma_deg=float("nan"), loss="huber", loss_scale=2.0))
     min_observations: int = 15  # images with fewer used observations are not registered
-    resection_rounds: int = 2  # images left out, posed against the model's points (0: off), each round re-refined
+    # images left out, posed against the model's points (0: off), each round re-refined; the rounds stop when one
+    # adds no image (images posed in one round give the next its 3D points, e.g. a room behind a doorway)
+    resection_rounds: int = 4
     resection: ResectionOptions = field(default_factory=ResectionOptions)
     scale_from: str | None = None
 
@@ -311,12 +313,11 @@ def _with_sigma(bundle: BundleOptions, pixel_deg: float) -> BundleOptions:
 
 
 def _choose_bundle(tracks: Tracks, poses: Poses, selection: np.ndarray, first: BundleOptions,
-                   gaussian: BundleOptions | None, pixel_deg: float, gate_px: float) -> tuple[BundleOptions, dict]:
-    """The later BAs' options: ``gaussian`` unless the residuals of the first round's tracks within the final gate
-    are heavy-tailed (:func:`heavy_tail_fraction`), then ``first``."""
-    residuals = residual_sigmas(tracks, poses, first, selection) * (first.sigma_deg / pixel_deg)  # ERP pixels
-    tail = heavy_tail_fraction(residuals[residuals <= gate_px])
-    chosen = _with_sigma(gaussian, pixel_deg) if gaussian is not None and tail <= HEAVY_TAIL_FRACTION else first
+                   gaussian: BundleOptions | None, pixel_deg: float) -> tuple[BundleOptions, dict]:
+    """The later BAs' options: ``gaussian`` unless the residuals of the first round's tracks (after its gate) are
+    heavy-tailed (:func:`heavy_tail_fraction`), then ``first``."""
+    tail = heavy_tail_fraction(residual_sigmas(tracks, poses, first, selection))
+    chosen = first if gaussian is None or tail > HEAVY_TAIL_FRACTION else _with_sigma(gaussian, pixel_deg)
     return chosen, {"final": chosen.loss, "loss_scale": chosen.loss_scale, "heavy_tail_fraction": round(tail, 5)}
 
 
@@ -351,8 +352,7 @@ def _refine(graph: ViewGraph, poses: Poses, options: GtsamMapperOptions, stages:
             if len(poses) < 2:
                 return tracks, {}
         if k == 0:  # the first round's residuals choose the loss of the others
-            bundle, stages.loss = _choose_bundle(tracks, poses, selection, bundle, options.gaussian_bundle,
-                                                 pixel_deg, options.max_error_px)
+            bundle, stages.loss = _choose_bundle(tracks, poses, selection, bundle, options.gaussian_bundle, pixel_deg)
         rounds.append(stats)
     filter_tracks(tracks, poses, float(gates[-1]), options.min_tri_angle_deg, complete=False,
                   retriangulate=~selection, refine=True)
