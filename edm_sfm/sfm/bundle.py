@@ -95,7 +95,7 @@ HEAVY_TAIL_FRACTION = 0.005  # ... in more than 0.5 % of observations: heavy-tai
 def heavy_tail_fraction(residuals: np.ndarray) -> float:
     """Fraction of residual norms beyond :data:`HEAVY_TAIL_MULTIPLE` times their median: 2^-16 (0.002 %) for 2-D
     Gaussian noise (Rayleigh norms); after the mapper's first BA round at most 0.2 % on bench sfm's scenes and
-    6-12 % with SIFT's and EDM's matches on rendered walk-throughs (measured in the notes of issue 5)."""
+    5-16 % with SIFT's and EDM's matches on rendered walk-throughs (measured in the notes of issue 5)."""
     if len(residuals) == 0:
         return 0.0
     return float(np.mean(residuals > HEAVY_TAIL_MULTIPLE * np.median(residuals)))
