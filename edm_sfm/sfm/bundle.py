@@ -157,7 +157,8 @@ def bundle_adjust(tracks: Tracks, poses: Poses, fixed: int, options: BundleOptio
     """Refine poses (cam_from_world) and ``tracks.points`` (in place) on the used observations of the
     ``selection`` tracks (bool, T; default all).
 
-    ``fixed`` is the image whose pose is held, and the distance from it to the farthest camera (the gauge). Returns the new poses and LM statistics.
+    ``fixed`` is the image whose pose is held, and the distance from it to the farthest camera (the gauge).
+    Returns the new poses and LM statistics.
     """
     options = options or BundleOptions()
     used = tracks.used()

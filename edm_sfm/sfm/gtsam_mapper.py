@@ -370,7 +370,8 @@ def run_gtsam_mapper(database_path: str | os.PathLike, image_dir: str | os.PathL
 
     ``stats``: ``timings_s`` (seconds per stage: view_graph, rotations, translations, tracks, pose_graph, triangulation,
     bundle_adjustment, output), ``counts`` (per stage), ``registered``, ``images``, ``points3D``, ``scale``,
-    ``bundle_rounds`` (LM statistics), ``bundle_loss`` (the later BAs' loss and the residual tail that chose it) and ``mean_angular_error_deg``. ``image_dir`` (optional) colours the points.
+    ``bundle_rounds`` (LM statistics), ``bundle_loss`` (the later BAs' loss and the residual tail that chose it)
+    and ``mean_angular_error_deg``. ``image_dir`` (optional) colours the points.
     """
     options = options or GtsamMapperOptions()
     scale = parse_scale_from(options.scale_from)
@@ -402,7 +403,8 @@ def run_gtsam_mapper(database_path: str | os.PathLike, image_dir: str | os.PathL
                 mean_reprojection_error_px=round(reconstruction.compute_mean_reprojection_error(), 4))
     return reconstruction, {**stages.stats(), "registered": reconstruction.num_reg_images(), "images": len(graph.names),
                             "points3D": reconstruction.num_points3D(), "scale": scale_stats,
-                            "bundle_rounds": stages.rounds, "bundle_loss": stages.loss, "mean_angular_error_deg": mean_angular_error_deg(reconstruction)}
+                            "bundle_rounds": stages.rounds, "bundle_loss": stages.loss,
+                            "mean_angular_error_deg": mean_angular_error_deg(reconstruction)}
 
 
 def mean_angular_error_deg(reconstruction: pycolmap.Reconstruction) -> float:
