@@ -179,8 +179,8 @@ def bundle_adjust(tracks: Tracks, poses: Poses, fixed: int, options: BundleOptio
             gtsam.Unit3(tracks.bearing[k]), noise, _camera_key(int(tracks.image[k])), _point_key(int(tracks.track[k]))))
     factors.add(gtsam.PriorFactorSphericalCamera(_camera_key(fixed), values.atSphericalCamera(_camera_key(fixed)),
                                                  gtsam.noiseModel.Isotropic.Sigma(6, 1e-8)))
-    distance = {i: float(np.linalg.norm(poses[i][0].T @ poses[i][1] - poses[fixed][0].T @ poses[fixed][1]))
-                for i in images}
+    centre = {i: -poses[i][0].T @ poses[i][1] for i in images}
+    distance = {i: float(np.linalg.norm(c - centre[fixed])) for i, c in centre.items()}
     farthest = max(distance, key=distance.get)
     if distance[farthest] > 1e-9:  # else every camera sits on the fixed one: no scale to hold
         factors.add(scale_gauge(values, fixed, farthest))
