@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from ..fileio import atomic_path
 from ..sphere import pixel_to_bearing
 
 
@@ -64,3 +66,49 @@ class Matcher(Protocol):
     name: str
 
     def match(self, rgb_a: np.ndarray, rgb_b: np.ndarray) -> Matches: ...
+
+
+@dataclass
+class Features:
+    """Local features of one panorama: ``points`` (N,2) ERP pixels of an image of ``size`` (width, height),
+    ``descriptors`` (N,D) float32, ``scores`` (N,) detection scores."""
+
+    points: np.ndarray
+    descriptors: np.ndarray
+    scores: np.ndarray
+    size: tuple[int, int]
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def select(self, keep: np.ndarray) -> "Features":
+        """The subset given by a boolean mask or index array."""
+        return Features(self.points[keep], self.descriptors[keep], self.scores[keep], self.size)
+
+    def save(self, path: str | Path) -> None:
+        """Write as ``.npz`` atomically (an interrupted run never leaves half a file)."""
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, points=self.points, descriptors=self.descriptors, scores=self.scores,
+                         size=np.asarray(self.size))
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Features":
+        with np.load(path) as data:
+            width, height = (int(v) for v in data["size"])
+            return cls(data["points"], data["descriptors"], data["scores"], (width, height))
+
+
+@runtime_checkable
+class FeatureMatcher(Matcher, Protocol):
+    """A matcher whose work splits into features once per image and a cheap match per pair.
+
+    ``feature_key`` names the features (extractor and its options) so that cached ones are reused only by
+    the same extractor. ``match(a, b)`` must equal ``match_features(features(a), features(b))``.
+    """
+
+    feature_key: str
+
+    def features(self, rgb: np.ndarray) -> Features: ...
+
+    def match_features(self, features_a: Features, features_b: Features) -> Matches: ...

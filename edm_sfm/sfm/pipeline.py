@@ -24,7 +24,7 @@ from ..fileio import write_json
 from ..geometry import relative_pose
 from ..images import ImageInfo, load_mask, mask_lookup, nadir_mask, read_rgb, scan_folder
 from ..matching import load_matcher, select_pairs
-from ..matching.base import Matcher, Matches
+from ..matching.base import FeatureMatcher, Features, Matcher, Matches
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +80,15 @@ def _masks(infos: list[ImageInfo], options: ReconstructOptions) -> dict[str, np.
     return masks
 
 
+def _mask_matches(matches: Matches, info_a: ImageInfo, info_b: ImageInfo, masks: dict[str, np.ndarray]) -> Matches:
+    """The matches (full-resolution pixels) whose both ends lie on kept mask pixels."""
+    keep = np.ones(len(matches), bool)
+    for name, points in ((info_a.name, matches.points_a), (info_b.name, matches.points_b)):
+        if name in masks:
+            keep &= mask_lookup(masks[name], points)
+    return matches.select(keep)
+
+
 def match_pair(
     matcher: Matcher, rgb_a: np.ndarray, rgb_b: np.ndarray, info_a: ImageInfo, info_b: ImageInfo,
     masks: dict[str, np.ndarray],
@@ -87,11 +96,42 @@ def match_pair(
     """Match two panoramas and return the matches in full-resolution pixels, masked."""
     matches = matcher.match(rgb_a, rgb_b)
     matches = matches.rescaled(info_a.width / rgb_a.shape[1], info_b.width / rgb_b.shape[1])
-    keep = np.ones(len(matches), bool)
-    for name, points in ((info_a.name, matches.points_a), (info_b.name, matches.points_b)):
-        if name in masks:
-            keep &= mask_lookup(masks[name], points)
-    return matches.select(keep)
+    return _mask_matches(matches, info_a, info_b, masks)
+
+
+class FeatureStore:
+    """Features of each panorama computed once, masked, and kept on disk beside the database.
+
+    ``OUT/features/<feature_key>/<image>.npz``: a re-run (or a run with other pairs) reads them back instead
+    of extracting again. Masked keypoints are dropped before they are saved, so they take no match.
+    """
+
+    def __init__(self, matcher: FeatureMatcher, folder: Path, cache: _ImageCache, masks: dict[str, np.ndarray]):
+        self.matcher, self.cache, self.masks = matcher, cache, masks
+        self.folder = folder / "".join(c if c.isalnum() or c in "-_.=" else "_" for c in matcher.feature_key)
+        self._items: dict[str, Features] = {}
+        self.extracted = 0  # this run's extractions (the rest came from disk)
+
+    def get(self, info: ImageInfo) -> Features:
+        if info.name not in self._items:
+            path = self.folder / f"{info.name}.npz"
+            if path.is_file():
+                features = Features.load(path)
+            else:
+                features = self.matcher.features(self.cache.get(info))
+                if info.name in self.masks:
+                    scale = info.width / features.size[0]
+                    features = features.select(mask_lookup(self.masks[info.name], features.points * scale))
+                features.save(path)
+                self.extracted += 1
+            self._items[info.name] = features
+        return self._items[info.name]
+
+    def match(self, info_a: ImageInfo, info_b: ImageInfo) -> Matches:
+        """Matches of a pair in full-resolution pixels (masked features in, so masked matches are none)."""
+        features_a, features_b = self.get(info_a), self.get(info_b)
+        matches = self.matcher.match_features(features_a, features_b)
+        return matches.rescaled(info_a.width / features_a.size[0], info_b.width / features_b.size[0])
 
 
 def _verify_and_store(
@@ -143,11 +183,25 @@ def match_into_database(
         quantizer = KeypointQuantizer.from_database(db, options.cell_size)
         done = set(db.pairs())
         todo = [(i, j) for i, j in pairs if tuple(sorted((ids[i], ids[j]))) not in done]
+        store = None
+        if isinstance(matcher, FeatureMatcher):
+            store = FeatureStore(matcher, Path(database_path).parent / "features", cache, masks)
+            needed = sorted({k for pair in todo for k in pair})
+            for k in tqdm(needed, desc=f"features ({options.matcher})", unit="image", disable=not progress):
+                store.get(infos[k])
         for i, j in tqdm(todo, desc=f"matching ({options.matcher})", unit="pair", disable=not progress):
-            rgb_a, rgb_b = cache.get(infos[i]), cache.get(infos[j])
-            matches = match_pair(matcher, rgb_a, rgb_b, infos[i], infos[j], masks)
-            _verify_and_store(db, quantizer, (ids[i], ids[j]), matches, options, rgb_a.shape[1])
-        return {"selected": len(pairs), "matched": len(todo), **_database_pair_statistics(db)}
+            if store is not None:
+                matches = store.match(infos[i], infos[j])
+                width = store.get(infos[i]).size[0]
+            else:
+                rgb_a, rgb_b = cache.get(infos[i]), cache.get(infos[j])
+                matches = match_pair(matcher, rgb_a, rgb_b, infos[i], infos[j], masks)
+                width = rgb_a.shape[1]
+            _verify_and_store(db, quantizer, (ids[i], ids[j]), matches, options, width)
+        counts = {"selected": len(pairs), "matched": len(todo), **_database_pair_statistics(db)}
+        if store is not None:
+            counts["features_extracted"] = store.extracted
+        return counts
 
 
 def _run_mapper(out: Path, images: Path, options: ReconstructOptions, progress: bool):
