@@ -44,8 +44,13 @@ def pose_auc(errors: Sequence[float], thresholds: Sequence[float] = THRESHOLDS) 
 
 def pose_error_deg(rotation: np.ndarray, translation: np.ndarray, rotation_gt: np.ndarray,
                    translation_gt: np.ndarray) -> float:
-    """max(rotation angle, translation-direction angle folded to [0, 90]); 90 when t is zero or undefined."""
+    """max(rotation angle, translation-direction angle folded to [0, 90]); 90 when t is zero or undefined.
+
+    A pair with no baseline (``translation_gt`` zero: a turned copy of a panorama) has no translation
+    direction to get right: its error is the rotation angle alone."""
     err_r = rotation_angle_deg(rotation, rotation_gt)
+    if np.linalg.norm(translation_gt) < 1e-9:
+        return float(min(err_r, FAILURE_DEG))
     err_t = direction_angle_deg(translation, translation_gt)
     if not math.isfinite(err_t):
         return FAILURE_DEG
@@ -117,9 +122,30 @@ def load_pairs(dataset: str | Path, window: int = 2, min_overlap: float = 0.3) -
     return pairs
 
 
+def _features_once(matcher: object):
+    """A ``match(path_a, rgb_a, path_b, rgb_b)`` that extracts a FeatureMatcher's features once per image
+    (their seconds are charged to the first pair that needs them); other matchers match each pair."""
+    from ..matching.base import FeatureMatcher
+
+    if not isinstance(matcher, FeatureMatcher):
+        return lambda path_a, rgb_a, path_b, rgb_b: matcher.match(rgb_a, rgb_b)
+    cache: dict[Path, object] = {}
+
+    def match(path_a: Path, rgb_a: np.ndarray, path_b: Path, rgb_b: np.ndarray):
+        for path, rgb in ((path_a, rgb_a), (path_b, rgb_b)):
+            if path not in cache:
+                cache[path] = matcher.features(rgb)
+        return matcher.match_features(cache[path_a], cache[path_b])
+
+    return match
+
+
 def run_two_view(dataset: str | Path, matchers: dict[str, object], window: int = 2, min_overlap: float = 0.3,
-                 max_pairs: int | None = None, max_error_deg: float = 0.5, progress: bool = False) -> dict:
-    """AUC@5/10/20, median error and seconds per pair of every matcher (name -> object with ``match``)."""
+                 max_pairs: int | None = None, max_error_deg: float = 0.5, progress: bool = False,
+                 mask_nadir_deg: float = 0.0) -> dict:
+    """AUC@5/10/20, median error and seconds per pair of every matcher (name -> object with ``match``).
+
+    ``mask_nadir_deg`` drops the matches within that angle of the nadir in either panorama (a tripod)."""
     from tqdm import tqdm
 
     from ..images import read_rgb
@@ -132,15 +158,18 @@ def run_two_view(dataset: str | Path, matchers: dict[str, object], window: int =
     poses = {scene: _scene_poses(scene) for scene in {p[0] for p in pairs}}
     images: dict[Path, np.ndarray] = {}
     results = {"dataset": str(dataset), "pairs": len(pairs), "matchers": {}}
+    min_y = math.cos(math.radians(mask_nadir_deg)) if mask_nadir_deg > 0 else 2.0  # bearing y points down
     for name, matcher in matchers.items():
         errors, seconds, counts = [], [], []
+        match = _features_once(matcher)
         for scene, a, b in tqdm(pairs, desc=f"two-view ({name})", disable=not progress, unit="pair"):
             path_a, path_b = scene / "images" / a, scene / "images" / b
             for path in (path_a, path_b):
                 if path not in images:
                     images[path] = read_rgb(path)
             started = time.perf_counter()
-            matches = matcher.match(images[path_a], images[path_b])
+            matches = match(path_a, images[path_a], path_b, images[path_b])
+            matches = matches.select((matches.bearings_a[:, 1] < min_y) & (matches.bearings_b[:, 1] < min_y))
             estimate = relative_pose(matches.bearings_a, matches.bearings_b, max_error_deg=max_error_deg)
             seconds.append(time.perf_counter() - started)
             counts.append(len(matches))
@@ -158,25 +187,50 @@ def run_two_view(dataset: str | Path, matchers: dict[str, object], window: int =
 
 
 def format_table(results: dict) -> str:
+    width = max([14] + [len(name) + 2 for name in results["matchers"]])
     lines = [f"{results['dataset']}: {results['pairs']} pairs",
-             f"{'matcher':<14}{'AUC@5':>8}{'AUC@10':>8}{'AUC@20':>8}{'median°':>9}{'matches':>9}{'s/pair':>8}"]
+             f"{'matcher':<{width}}{'AUC@5':>8}{'AUC@10':>8}{'AUC@20':>8}{'median°':>9}{'matches':>9}{'s/pair':>8}"]
     for name, r in results["matchers"].items():
-        lines.append(f"{name:<14}{r['auc@5']:>8.2f}{r['auc@10']:>8.2f}{r['auc@20']:>8.2f}"
+        lines.append(f"{name:<{width}}{r['auc@5']:>8.2f}{r['auc@10']:>8.2f}{r['auc@20']:>8.2f}"
                      f"{r['median_error_deg']:>9.2f}{r['mean_matches']:>9.0f}{r['seconds_per_pair']:>8.2f}")
     return "\n".join(lines)
 
 
+def parse_matcher_spec(spec: str) -> tuple[str, dict]:
+    """``"aliked:projection=erp,max_keypoints=2048"`` -> ("aliked", {"projection": "erp", "max_keypoints": 2048})."""
+    name, _, rest = spec.partition(":")
+    options: dict = {}
+    for item in filter(None, rest.split(",")):
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise InputError(f"matcher option {item!r} in {spec!r}: write KEY=VALUE")
+        for kind in (int, float):
+            try:
+                options[key] = kind(value)
+                break
+            except ValueError:
+                continue
+        else:
+            options[key] = value
+    return name, options
+
+
 def build_matchers(names: Sequence[str], weights: str | None, official: str | None, device: str) -> dict:
+    """Matchers by spec (``NAME`` or ``NAME:KEY=VALUE,...``, see :func:`parse_matcher_spec`)."""
     from ..matching import load_matcher
 
     matchers = {}
-    for name in names:
+    for spec in names:
+        name, options = parse_matcher_spec(spec)
         if name in ("edm", "edm-raw"):  # edm-raw: without the photometric refinement of the matches
             from ..matching.edm import load_edm_matcher
 
-            matchers[name] = load_edm_matcher(weights, device=device, **({"refine": 0} if name == "edm-raw" else {}))
+            options = {"device": device, **({"refine": 0} if name == "edm-raw" else {}), **options}
+            matchers[spec] = load_edm_matcher(weights, **options)
+        elif name == "aliked":
+            matchers[spec] = load_matcher(name, **{"device": device, **options})
         else:
-            matchers[name] = load_matcher(name)
+            matchers[spec] = load_matcher(name, **options)
     if official:
         from ..matching.official import OfficialEdmMatcher
 
@@ -192,7 +246,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                               description=__doc__.split("\n\n")[0])
     p.add_argument("dataset", type=Path, help="a scene folder or a root of scene folders")
     p.add_argument("--matcher", nargs="+", default=["sift"], help="matchers to compare: sift, edm, edm-raw (EDM without "
-                   "its photometric match refinement) (default: sift)")
+                   "its photometric match refinement), aliked (ALIKED + LightGlue); options as NAME:KEY=VALUE,... "
+                   "e.g. aliked:projection=erp (default: sift)")
     p.add_argument("--weights", default=None, help="EDM weights for --matcher edm (safetensors, or a TorchScript release)")
     p.add_argument("--official", default=None, metavar="MODEL_PT", help="also benchmark the authors' TorchScript release")
     p.add_argument("--device", default="auto")
@@ -200,6 +255,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--min-overlap", type=float, default=0.3, help="minimum GT overlap of a pair (default 0.3)")
     p.add_argument("--max-pairs", type=int, default=None)
     p.add_argument("--max-error", type=float, default=0.5, metavar="DEG", help="RANSAC inlier threshold (default 0.5°)")
+    p.add_argument("--mask-nadir", type=float, default=0.0, metavar="DEG",
+                   help="drop matches within DEG of the nadir in either panorama (a tripod) (default: 0, none)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     p.set_defaults(func=_cmd_two_view)
@@ -209,7 +266,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def _cmd_two_view(args: argparse.Namespace) -> int:
     matchers = build_matchers(args.matcher, args.weights, args.official, args.device)
     results = run_two_view(args.dataset, matchers, args.window, args.min_overlap, args.max_pairs, args.max_error,
-                           progress=not args.quiet and not args.json)
+                           progress=not args.quiet and not args.json, mask_nadir_deg=args.mask_nadir)
     if args.out:
         args.out.write_text(json.dumps(results, indent=2))
     print(json.dumps(results, indent=2) if args.json else format_table(results))

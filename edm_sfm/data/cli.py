@@ -81,7 +81,29 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("src", type=Path, help="folder of NAME-rgb.png and NAME-depth.dpt files")
     p.add_argument("out", type=Path, help="output dataset folder")
     p.set_defaults(func=_cmd_replica)
+
+    p = sub.add_parser("rotations", parents=[_common()], help="rotation pairs of real panoramas (exact ground truth)",
+                       description="For every panorama in SRC, write a scene folder OUT/NAME with it and turned copies "
+                       "(any yaw, pitch and roll up to --max-tilt), each with its own exposure, white balance, noise and "
+                       "JPEG, poses.json and pairs.txt: matching under real appearance with exact ground truth (no "
+                       "parallax: bench two-view scores these pairs by their rotation error).")
+    p.add_argument("src", type=Path, help="folder of ERP panoramas")
+    p.add_argument("out", type=Path, help="output dataset folder")
+    p.add_argument("--copies", type=int, default=3, help="turned copies per panorama (default %(default)s)")
+    p.add_argument("--max-tilt", type=float, default=30.0, metavar="DEG", help="pitch and roll limit (default %(default)s)")
+    p.add_argument("--max-size", type=int, default=1024, metavar="PX", help="width of the scenes (default %(default)s)")
+    p.set_defaults(func=_cmd_rotations)
     return data
+
+
+def _cmd_rotations(args: argparse.Namespace) -> int:
+    from .rotations import convert_rotations
+
+    if args.copies < 1:
+        raise InputError(f"--copies {args.copies}: must be at least 1")
+    scenes = convert_rotations(args.src, args.out, args.copies, args.max_tilt, args.max_size)
+    _say(args, f"{args.out}: {len(scenes)} scenes of {args.copies + 1} views")
+    return 0
 
 
 def _cmd_replica(args: argparse.Namespace) -> int:

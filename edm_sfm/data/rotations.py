@@ -1,0 +1,58 @@
+"""Rotation pairs from real panoramas: exact ground truth with real camera appearance.
+
+A panorama and copies of it seen by the same camera turned (any yaw, pitch and roll up to ``max_tilt_deg``),
+each with its own exposure, white balance, noise and JPEG (:func:`edm_sfm.data.generate.photometric`). There
+is no parallax, so the pairs test matching under real appearance and large rotations, not structure; the
+two-view benchmark scores them by the rotation error alone. ``edm-sfm data rotations SRC OUT``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..images import read_rgb, scan_folder
+from ..sphere import look_rotation, rotate_erp
+from .generate import photometric, write_pairs
+from .synthetic import poses_document
+
+
+def random_rotation(rng: np.random.Generator, max_tilt_deg: float) -> np.ndarray:
+    """A rotation with any yaw and pitch and roll uniform within ``max_tilt_deg``."""
+    tilt = math.radians(max_tilt_deg)
+    return look_rotation(rng.uniform(-math.pi, math.pi), rng.uniform(-tilt, tilt), rng.uniform(-tilt, tilt))
+
+
+def write_rotation_scene(rgb: np.ndarray, out: Path, copies: int = 3, max_tilt_deg: float = 30.0,
+                         seed: int = 0) -> Path:
+    """Scene folder ``out`` (images/, poses.json, pairs.txt) of ``rgb`` and ``copies`` turned copies."""
+    rng = np.random.default_rng(seed)
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    names, poses = [], []
+    for k in range(copies + 1):
+        rotation = np.eye(3) if k == 0 else random_rotation(rng, max_tilt_deg)
+        view = rotate_erp(rgb, rotation, cv2.INTER_CUBIC)  # cam_from_world = rotation, the camera at the origin
+        image = photometric(view.astype(np.float32) / 255.0, rng)
+        name = f"view_{k}.png"
+        cv2.imwrite(str(out / "images" / name), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        names.append(name)
+        poses.append((rotation, np.zeros(3)))
+    height, width = rgb.shape[:2]
+    doc = poses_document(names, poses, width, height, scene_extent=0.0, seed=seed)
+    (out / "poses.json").write_text(json.dumps(doc, indent=1))
+    write_pairs(out / "pairs.txt", [(names[0], b, 1.0) for b in names[1:]])
+    return out
+
+
+def convert_rotations(src: str | Path, out: str | Path, copies: int = 3, max_tilt_deg: float = 30.0,
+                      max_width: int | None = 1024) -> list[Path]:
+    """One rotation scene per panorama of the folder ``src`` (seeded by its position in the sorted folder)."""
+    scenes = []
+    for index, info in enumerate(scan_folder(src)):
+        rgb = read_rgb(info.path, max_width)
+        scenes.append(write_rotation_scene(rgb, Path(out) / Path(info.name).stem, copies, max_tilt_deg, seed=index))
+    return scenes
