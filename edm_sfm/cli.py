@@ -58,6 +58,7 @@ def _add_reconstruct(sub: argparse._SubParsersAction) -> None:
                    help="with --mapper gtsam: robust loss of the pose graph; gnc (graduated non-convexity, truncated "
                    "least squares) ignores wrong pairs outright where many are wrong (default %(default)s)")
     _add_weights(p)
+    _add_aliked(p)
     p.add_argument("--dense", action="store_true", help="then run `edm-sfm dense OUT` (EDM depth maps, cloud, mesh)")
     p.set_defaults(func=_cmd_reconstruct)
 
@@ -74,8 +75,27 @@ def _add_weights(p: argparse.ArgumentParser, refine: bool = True) -> None:
                    "(default %(default)s)")
 
 
-def _matcher_options(args: argparse.Namespace) -> dict:
+def _add_aliked(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--projection", choices=("cube", "erp"), default="cube",
+                   help="aliked: detect on six perspective views of 100 degrees (cube) or on the ERP itself "
+                   "(default %(default)s)")
+    p.add_argument("--max-keypoints", type=int, default=4096, metavar="N",
+                   help="aliked: keypoints per panorama (default %(default)s)")
+    p.add_argument("--device", default="auto", help="edm / aliked: torch device, e.g. cpu or cuda (default: "
+                   "cuda when there is one)")
+
+
+def _matcher_options(args: argparse.Namespace, matcher: str = "edm") -> dict:
+    """The options of ``load_matcher(matcher, ...)`` given on the command line."""
+    if matcher == "aliked":
+        if args.max_keypoints < 1:
+            raise InputError(f"--max-keypoints {args.max_keypoints}: must be at least 1")
+        return {"projection": args.projection, "max_keypoints": args.max_keypoints, "device": args.device}
+    if matcher != "edm":
+        return {}
     options = {"refine": args.refine} if getattr(args, "refine", None) is not None else {}
+    if getattr(args, "device", None) is not None:
+        options["device"] = args.device
     return {**options, "weights": args.weights} if args.weights is not None else options
 
 
@@ -87,7 +107,7 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
         matcher=args.matcher, mapper=args.mapper, max_size=args.max_size, mask_dir=args.masks,
         mask_nadir=args.mask_nadir, pairs=args.pairs, window=args.window, cell_size=args.cell_size,
         max_error_px=args.max_error, scale_from=args.scale_from, pose_graph_loss=args.pose_graph_loss,
-        matcher_options=_matcher_options(args) if args.matcher == "edm" else {},
+        matcher_options=_matcher_options(args, args.matcher),
     )
     report = reconstruct(args.images, args.out, options, progress=not args.quiet)
     if not args.quiet:
@@ -150,6 +170,7 @@ def _add_match(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--matcher", choices=MATCHERS, default="sift")
     p.add_argument("--max-size", type=int, default=None, metavar="PX", help="match at most this width")
     _add_weights(p)
+    _add_aliked(p)
     p.set_defaults(func=_cmd_match)
 
 
@@ -160,7 +181,7 @@ def _cmd_match(args: argparse.Namespace) -> int:
     from .viz import draw_matches, write_rgb
 
     rgb_a, rgb_b = read_rgb(args.a, args.max_size), read_rgb(args.b, args.max_size)
-    matches = load_matcher(args.matcher, **(_matcher_options(args) if args.matcher == "edm" else {})).match(rgb_a, rgb_b)
+    matches = load_matcher(args.matcher, **_matcher_options(args, args.matcher)).match(rgb_a, rgb_b)
     pose = relative_pose(matches.bearings_a, matches.bearings_b, max_error_deg=2.0 * 360.0 / rgb_a.shape[1])
     write_rgb(args.out, draw_matches(rgb_a, rgb_b, matches, pose.inliers))
     if not args.quiet:
