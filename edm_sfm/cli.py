@@ -43,6 +43,10 @@ def _add_reconstruct(sub: argparse._SubParsersAction) -> None:
                    help="ignore the bottom DEG degrees around the nadir (tripod, photographer)")
     p.add_argument("--masks", type=Path, default=None, metavar="DIR",
                    help="folder of masks <image name>.png (non-zero = use), as COLMAP expects")
+    p.add_argument("--no-auto-mask", dest="auto_mask", action="store_false",
+                   help="do not detect camera-fixed content (a tripod, a hand, a logo: the same pixels in every "
+                   "panorama, which would match itself) to ignore; by default it is found from the panoramas "
+                   "(at least 4) and written to OUT/masks/camera_fixed.png, its extent to report.json")
     p.add_argument("--pairs", choices=("exhaustive", "sequential"), default=defaults.pairs,
                    help="which pairs to match (default %(default)s)")
     p.add_argument("--window", type=int, default=defaults.window,
@@ -85,7 +89,7 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
 
     options = ReconstructOptions(
         matcher=args.matcher, mapper=args.mapper, max_size=args.max_size, mask_dir=args.masks,
-        mask_nadir=args.mask_nadir, pairs=args.pairs, window=args.window, cell_size=args.cell_size,
+        mask_nadir=args.mask_nadir, auto_mask=args.auto_mask, pairs=args.pairs, window=args.window, cell_size=args.cell_size,
         max_error_px=args.max_error, scale_from=args.scale_from, pose_graph_loss=args.pose_graph_loss,
         matcher_options=_matcher_options(args) if args.matcher == "edm" else {},
     )

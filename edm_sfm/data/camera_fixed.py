@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 
 from .. import sphere
@@ -50,16 +51,28 @@ def _ray_segment_distance(d: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> np.n
     return np.linalg.norm(t[:, None] * d - point, axis=1)
 
 
+def tripod_detail(width: int, height: int, seed: int = 7) -> np.ndarray:
+    """A fixed texture (H, W) float32 around 1 (screws, labels, scuffs: blobs 1-4 px wide, x0.5-x4), the same
+    for every call with the same size and seed, so it is camera-fixed and gives the tripod features."""
+    rng = np.random.default_rng(seed)
+    coarse = rng.uniform(-1.0, 1.0, (max(4, height // 4), max(8, width // 4))).astype(np.float32)
+    fine = cv2.resize(coarse, (width, height), interpolation=cv2.INTER_CUBIC)
+    return np.exp2(np.clip(2.0 * fine, -1.0, 2.0)).astype(np.float32)
+
+
 def composite_tripod(rgb: np.ndarray, alpha: np.ndarray, gain: float = 1.0, noise: float = 0.01,
-                     colour: tuple[float, float, float] = (0.07, 0.07, 0.08),
+                     colour: tuple[float, float, float] = (0.07, 0.07, 0.08), detail: bool = False,
                      rng: np.random.Generator | None = None) -> np.ndarray:
     """``rgb`` (H, W, 3) uint8 with the tripod of coverage ``alpha`` (H, W) on top: ``colour`` (RGB in [0, 1])
-    times ``gain`` (the panorama's exposure), a slight shading towards the pole, Gaussian noise ``noise``."""
+    times ``gain`` (the panorama's exposure), a slight shading towards the pole, with ``detail`` the fixed
+    texture of :func:`tripod_detail` (which SIFT matches, as it does a real tripod's), Gaussian noise ``noise``."""
     rng = rng or np.random.default_rng(0)
-    height = rgb.shape[0]
+    height, width = rgb.shape[:2]
     latitude = (np.arange(height) + 0.5) / height * 180.0 - 90.0
     shade = 1.0 + 0.6 * np.clip((latitude - 60.0) / 30.0, 0.0, 1.0)  # the hub's underside a little lighter
     tripod = np.float32(colour)[None, None] * shade[:, None, None].astype(np.float32) * np.float32(gain)
+    if detail:
+        tripod = tripod * tripod_detail(width, height)[..., None]
     tripod = tripod + rng.standard_normal(rgb.shape).astype(np.float32) * np.float32(noise)
     a = alpha[..., None]
     out = rgb.astype(np.float32) / 255.0 * (1.0 - a) + a * tripod

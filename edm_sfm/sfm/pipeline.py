@@ -15,6 +15,7 @@ from collections import OrderedDict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 from tqdm import tqdm
 
@@ -23,6 +24,7 @@ from ..errors import InputError
 from ..fileio import write_json
 from ..geometry import relative_pose
 from ..images import ImageInfo, load_mask, mask_lookup, nadir_mask, read_rgb, scan_folder
+from ..masking import CameraFixedMask, detect_camera_fixed
 from ..matching import load_matcher, select_pairs
 from ..matching.base import FeatureMatcher, Features, Matcher, Matches
 
@@ -41,6 +43,7 @@ class ReconstructOptions:
     max_size: int | None = None  # matching width in pixels; None = full resolution
     mask_dir: Path | None = None
     mask_nadir: float | None = None  # degrees of the bottom cap to ignore
+    auto_mask: bool = True  # detect camera-fixed content (tripod, hand, logo) and ignore it (edm_sfm.masking)
     pairs: str = "exhaustive"
     window: int = 5
     cell_size: float = 1.0  # keypoint quantisation cell, pixels of the original image
@@ -67,17 +70,52 @@ class _ImageCache:
         return self._items[info.name]
 
 
+_DETECTED: dict[tuple, CameraFixedMask] = {}  # the last image set's detection, shared by _masks and the report
+
+
+def camera_fixed(infos: list[ImageInfo], options: ReconstructOptions) -> CameraFixedMask | None:
+    """The capture's camera-fixed content (:func:`edm_sfm.masking.detect_camera_fixed`), or None with
+    ``auto_mask`` off; detected once per set of image files."""
+    if not options.auto_mask:
+        return None
+    key = tuple((str(info.path), info.path.stat().st_mtime_ns, info.path.stat().st_size) for info in infos)
+    if key not in _DETECTED:
+        _DETECTED.clear()
+        _DETECTED[key] = detect_camera_fixed(infos)
+    return _DETECTED[key]
+
+
 def _masks(infos: list[ImageInfo], options: ReconstructOptions) -> dict[str, np.ndarray]:
-    """Per-image bool masks (True = use) at full resolution, from a mask folder and/or the nadir cap."""
+    """Per-image bool masks (True = use) at full resolution: a mask folder, the nadir cap and the detected
+    camera-fixed content, combined."""
+    detected = camera_fixed(infos, options)
     masks = {}
     for info in infos:
         mask = load_mask(options.mask_dir, info) if options.mask_dir else None
         if options.mask_nadir:
             nadir = nadir_mask(info.width, info.height, options.mask_nadir)
             mask = nadir if mask is None else mask & nadir
+        fixed = detected.keep(info.width, info.height) if detected is not None else None
+        if fixed is not None:
+            mask = fixed if mask is None else mask & fixed
         if mask is not None:
             masks[info.name] = mask
     return masks
+
+
+def _write_camera_fixed(out: Path, infos: list[ImageInfo], detected: CameraFixedMask | None) -> dict:
+    """``OUT/masks/camera_fixed.png`` (COLMAP style at the first image's size: 255 = use, 0 = camera-fixed),
+    removed when nothing is masked; returns the report's ``mask`` entry."""
+    path = out / "masks" / "camera_fixed.png"
+    keep = detected.keep(infos[0].width, infos[0].height) if detected is not None else None
+    if keep is None:
+        path.unlink(missing_ok=True)
+    else:
+        path.parent.mkdir(exist_ok=True)
+        if not cv2.imwrite(str(path), keep.astype(np.uint8) * 255):
+            raise InputError(f"{path}: cannot write the camera-fixed mask")
+    entry = detected.report() if detected is not None else {"camera_fixed": False, "reason": "off (--no-auto-mask)"}
+    return {**entry, "file": str(path.relative_to(out)) if keep is not None else None}
 
 
 def _mask_matches(matches: Matches, info_a: ImageInfo, info_b: ImageInfo, masks: dict[str, np.ndarray]) -> Matches:
@@ -237,6 +275,10 @@ def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions
     out.mkdir(parents=True, exist_ok=True)
 
     start = time.perf_counter()
+    mask_report = _write_camera_fixed(out, infos, camera_fixed(infos, options))
+    timings["mask_detection"] = time.perf_counter() - start
+
+    start = time.perf_counter()
     pair_counts = match_into_database(infos, out / "database.db", options, progress)
     timings["matching"] = time.perf_counter() - start
 
@@ -261,6 +303,7 @@ def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions
         "registered_images": registered,
         "points3D": points,
         "pairs": pair_counts,
+        "mask": mask_report,
         "timings_s": {k: round(v, 3) for k, v in timings.items()},
         "mapper": mapper_stats,
         "options": asdict(options),
