@@ -1,10 +1,10 @@
 """Measure camera-fixed mask detection (edm_sfm.masking) on captures with and without a composited tripod.
 
-    python recipes/camera_fixed_masks.py CAPTURE_DIR [CAPTURE_DIR ...] [--tripod] [--seed 0] [--save DIR]
+    PYTHONPATH=. python recipes/camera_fixed_masks.py CAPTURE_DIR [...] [--tripod [--detail]] [--seed 0] [--save DIR]
 
 Each CAPTURE_DIR is a folder of panoramas (or a data-engine scene folder with images/). With ``--tripod``
 a camera-fixed tripod (edm_sfm.data.camera_fixed) is composited onto every panorama, its brightness
-following a random exposure gain (x0.7-1.4) per panorama. Prints, per capture, the false mask fraction
+following a random exposure gain (x0.7-1.4) per panorama (``--detail``: with a fixed texture, so SIFT matches it). Prints, per capture, the false mask fraction
 (masked area outside the tripod / area outside it) and the missed fraction (tripod area not masked), in
 pixels and in solid angle, and the detection time.
 """
@@ -24,7 +24,7 @@ from edm_sfm.images import read_rgb, scan_folder
 from edm_sfm.masking import detect_camera_fixed, sphere_fraction
 
 
-def measure(folder: Path, tripod: bool, seed: int, save: Path | None) -> dict:
+def measure(folder: Path, tripod: bool, seed: int, save: Path | None, detail: bool = False) -> dict:
     folder = folder / "images" if (folder / "images").is_dir() else folder
     infos = scan_folder(folder)
     rgbs = [read_rgb(info.path) for info in infos]
@@ -34,7 +34,8 @@ def measure(folder: Path, tripod: bool, seed: int, save: Path | None) -> dict:
         alpha = tripod_alpha(width, height)
         truth = alpha > 0.5
         rng = np.random.default_rng(seed)
-        rgbs = [composite_tripod(rgb, alpha, gain=float(np.exp(rng.uniform(np.log(0.7), np.log(1.4)))), rng=rng)
+        rgbs = [composite_tripod(rgb, alpha, gain=float(np.exp(rng.uniform(np.log(0.7), np.log(1.4)))),
+                                 detail=detail, rng=rng)
                 for rgb in rgbs]
     start = time.perf_counter()
     result = detect_camera_fixed(rgbs)
@@ -63,11 +64,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("captures", type=Path, nargs="+")
     parser.add_argument("--tripod", action="store_true")
+    parser.add_argument("--detail", action="store_true", help="the tripod with a fixed texture")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--save", type=Path, default=None, help="write the first panorama with its mask in red")
     args = parser.parse_args()
     for folder in args.captures:
-        row = measure(folder, args.tripod, args.seed, args.save)
+        row = measure(folder, args.tripod, args.seed, args.save, args.detail)
         print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}))
 
 
