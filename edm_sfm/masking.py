@@ -4,17 +4,18 @@ Content that moves with the camera sits at the same pixel in every panorama, so 
 supports the identity rotation. It is found before matching, at 256x128 (each image read once, small):
 
 1. each panorama is blurred and divided by its median grey level (global exposure);
-2. a pixel is a *seed* when, in nearly all panoramas (all but a quarter, at least 4), its gradient is
+2. a pixel is a *seed* when, in most panoramas (:data:`AGREEMENT` of them, at least 4), its gradient is
    strong and points the same way as the per-pixel median gradient, and the normalised intensity around it
-   is the same: fixed structure, the kind that makes matches (a plain constant carpet or ceiling has no
-   gradient and is no seed);
+   is the same: fixed structure, the kind that makes matches (a plain carpet or ceiling that looks the same
+   everywhere has no gradient and is no seed; an edge that moves between panoramas agrees in few);
 3. seed components are kept when long (an outline) or when many of their seeds are *identical* (the same
    gradient vector, not only its direction); they are closed, the cap between a pole and a component that
    rings it is filled (a tripod's hub: open to the nadir), so are the regions they enclose (wrapping round
    the seam; the largest region is the scene and never filled), and the result eroded by a pixel (the
    gradient reaches a pixel beyond an edge).
 
-Detection abstains (no mask) with fewer than :data:`MIN_IMAGES` panoramas, and when the result would cover
+Captures of more than :data:`MAX_IMAGES` panoramas use an evenly spaced subset. Detection abstains (no
+mask) with fewer than :data:`MIN_IMAGES` panoramas, and when the result would cover
 more than :data:`MAX_FRACTION` of the sphere (panoramas that are nearly all the same: a camera that did
 not move). Masks are in the DESIGN.md §2 convention: row v at latitude (v + 0.5) / H * 180° - 90°, positive
 downwards, so the nadir is the bottom row.
@@ -202,8 +203,8 @@ def _fill_caps(mask: np.ndarray, min_columns: float = 0.5) -> np.ndarray:
 
 def _seeds(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Seeds of normalised images (N, H, W): pixels whose gradient points the same way (within 32 deg of the
-    per-pixel median) in most images with a constant intensity around them, and *identical* seeds, whose
-    gradient vector is within half its length of the median's. Also the constant-intensity pixels."""
+    per-pixel median) in most images with a constant intensity around them, and the *identical* seeds among
+    them, whose gradient vector is within half its length of the median's."""
     count = len(stack)
     need = max(MIN_IMAGES, math.ceil(AGREEMENT * count))
     gx = 0.5 * (np.roll(stack, -1, axis=2) - np.roll(stack, 1, axis=2))
@@ -220,7 +221,7 @@ def _seeds(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     tolerance = np.maximum(0.08, 0.4 * level)  # exposure follows the scene, not the tripod: loose
     constant = (np.abs(stack - level) < tolerance).sum(axis=0) >= need
     near_constant = ndimage.binary_dilation(constant, structure=np.ones((3, 3), bool))
-    return same_way & near_constant, identical & near_constant, constant
+    return same_way & near_constant, identical & near_constant
 
 
 def _clean(seeds: np.ndarray, identical: np.ndarray, close_radius: int = 2) -> np.ndarray:
@@ -260,10 +261,9 @@ def detect_camera_fixed(images: Sequence[ImageInfo | str | Path | np.ndarray]) -
             gray = read_small_gray(item.path, item.width)
         else:
             gray = read_small_gray(item)
-        gray = cv2.GaussianBlur(gray, (0, 0), 1.0)
+        gray = _wrap(lambda image: cv2.GaussianBlur(image, (0, 0), 1.0), gray, 4)
         stack[k] = gray / max(float(np.median(gray)), 0.02)  # global exposure
-    seeds, identical, _ = _seeds(stack)
-    mask = _clean(seeds, identical)
+    mask = _clean(*_seeds(stack))
     fraction = sphere_fraction(mask)
     if fraction > MAX_FRACTION:
         return CameraFixedMask(total, f"abstained: {100 * fraction:.0f} % of the sphere looks the same in every "
