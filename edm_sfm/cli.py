@@ -89,7 +89,8 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
 
     options = ReconstructOptions(
         matcher=args.matcher, mapper=args.mapper, max_size=args.max_size, mask_dir=args.masks,
-        mask_nadir=args.mask_nadir, auto_mask=args.auto_mask, pairs=args.pairs, window=args.window, cell_size=args.cell_size,
+        mask_nadir=args.mask_nadir, pairs=args.pairs, window=args.window, cell_size=args.cell_size,
+        auto_mask=args.auto_mask,
         max_error_px=args.max_error, scale_from=args.scale_from, pose_graph_loss=args.pose_graph_loss,
         matcher_options=_matcher_options(args) if args.matcher == "edm" else {},
     )

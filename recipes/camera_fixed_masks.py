@@ -1,6 +1,6 @@
 """Measure camera-fixed mask detection (edm_sfm.masking) on captures with and without a composited tripod.
 
-    PYTHONPATH=. python recipes/camera_fixed_masks.py CAPTURE_DIR [...] [--tripod [--detail]] [--seed 0] [--save DIR]
+    PYTHONPATH=. python recipes/camera_fixed_masks.py CAPTURE_DIR [...] [--tripod [--detail]] [--save DIR]
 
 Each CAPTURE_DIR is a folder of panoramas (or a data-engine scene folder with images/). With ``--tripod``
 a camera-fixed tripod (edm_sfm.data.camera_fixed) is composited onto every panorama, its brightness

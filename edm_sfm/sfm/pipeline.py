@@ -115,6 +115,8 @@ def _write_camera_fixed(out: Path, infos: list[ImageInfo], detected: CameraFixed
         if not cv2.imwrite(str(path), keep.astype(np.uint8) * 255):
             raise InputError(f"{path}: cannot write the camera-fixed mask")
     entry = detected.report() if detected is not None else {"camera_fixed": False, "reason": "off (--no-auto-mask)"}
+    log.info("camera-fixed content: %s (%.2f %% of the sphere)", entry["reason"],
+             100 * entry.get("sphere_fraction", 0.0))
     return {**entry, "file": str(path.relative_to(out)) if keep is not None else None}
 
 
