@@ -159,3 +159,24 @@ def test_reconstruct_masks_by_default_and_reports_the_extent(synthetic_capture, 
     assert off["options"]["auto_mask"] is False and not (tmp_path / "off" / "masks").exists()
     # the tripod matched itself: pairs verified as a pure rotation (it supports the identity) without the mask
     assert off["pairs"]["pure_rotation"] > report["pairs"]["pure_rotation"]
+
+
+def test_detected_mask_combines_with_mask_folder_and_nadir_cap(synthetic_capture, tmp_path):
+    rgbs, tripod = with_tripod(synthetic_capture)
+    infos = []
+    for k, rgb in enumerate(rgbs):
+        path = tmp_path / f"pano_{k}.png"
+        cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        infos.append(ImageInfo(path.name, path, rgb.shape[1], rgb.shape[0]))
+    height, width = tripod.shape
+    folder = tmp_path / "masks"
+    folder.mkdir()
+    left = np.zeros((height, width), np.uint8)
+    left[:, width // 2:] = 255  # the left half ignored, for the first image only
+    cv2.imwrite(str(folder / f"{infos[0].name}.png"), left)
+    auto = _masks(infos, ReconstructOptions())[infos[0].name]
+    both = _masks(infos, ReconstructOptions(mask_dir=folder, mask_nadir=10.0))
+    assert not both[infos[0].name][:, : width // 2].any() and (both[infos[0].name] == (auto & (left > 0))).mean() > 0.99
+    other = both[infos[1].name]
+    assert not other[tripod].any() and not other[-height // 18:].any()  # the tripod and the bottom 10 degrees
+    assert other[: height // 2].all()
