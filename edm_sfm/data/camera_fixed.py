@@ -17,16 +17,19 @@ from .. import sphere
 
 def tripod_alpha(width: int, height: int, hub_radius: float = 0.035, hub_depth: float = 0.12,
                  legs: int = 3, leg_radius: float = 0.015, foot_radius: float = 0.75, floor: float = 1.5,
-                 first_leg_deg: float = 20.0, supersample: int = 3) -> np.ndarray:
+                 first_leg_deg: float = 20.0, supersample: int = 3, tilt: np.ndarray | None = None) -> np.ndarray:
     """Coverage (H, W) float32 in [0, 1] of a tripod under the camera (metres, camera frame, y down): a hub
     disc ``hub_radius`` wide ``hub_depth`` below, ``legs`` legs of radius ``leg_radius`` from just under the
-    hub to feet ``foot_radius`` out on the floor ``floor`` below, the first at longitude ``first_leg_deg``."""
+    hub to feet ``foot_radius`` out on the floor ``floor`` below, the first at longitude ``first_leg_deg``;
+    ``tilt``: a rotation (3, 3) tripod_from_camera, e.g. a camera levelled by its IMU on a tripod that is not."""
     ss = int(supersample)
     offsets = (np.arange(ss) + 0.5) / ss
     v, u = np.mgrid[0:height, 0:width].astype(np.float64)
     uu, vv = np.broadcast_arrays(u[..., None, None] + offsets[None, :], v[..., None, None] + offsets[:, None])
     uv = np.stack([uu, vv], -1).reshape(-1, 2)  # (H * W * ss * ss, 2)
     d = sphere.pixel_to_bearing(uv, width, height)  # unit rays (M, 3)
+    if tilt is not None:
+        d = d @ np.asarray(tilt, np.float64).T
     down = np.maximum(d[:, 1], 1e-9)
     hit = (d[:, 1] > 0) & (np.hypot(d[:, 0], d[:, 2]) * hub_depth / down <= hub_radius)
     for k in range(legs):
