@@ -48,10 +48,17 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="base seed (default %(default)s)")
     p.add_argument("--split", choices=("train", "test"), default="train",
                    help="texture split: disjoint photos and procedural seed streams (default %(default)s)")
-    p.add_argument("--no-augment", action="store_true", help="no exposure / white balance / noise / JPEG")
-    p.add_argument("--finish", choices=("mixed", "textureless"), default="mixed",
-                   help="room finishes: mixed (half the walls textured) or textureless (plain paint walls and "
-                   "ceilings, carpet or paint floors: the hard case for SIFT) (default %(default)s)")
+    p.add_argument("--no-augment", action="store_true",
+                   help="no exposure / white balance / noise / JPEG (empty-home: nor vignetting, seam and blur)")
+    p.add_argument("--no-tripod", action="store_true",
+                   help="no tripod at the nadir (empty-home: the capture's fixed tripod; other finishes: the "
+                   "random tripod disc of some views)")
+    p.add_argument("--finish", choices=("mixed", "textureless", "empty-home"), default="mixed",
+                   help="room finishes: mixed (half the walls textured), textureless (plain paint walls and "
+                   "ceilings, carpet or paint floors: the hard case for SIFT) or empty-home (an unfurnished "
+                   "home of 3-5 rooms as a tripod-mounted Theta captures it: white walls with baseboards, doors, "
+                   "blown-out windows, sun patches, real CC0 floor photos, a tripod at the nadir, exposure, "
+                   "vignetting, seam, noise, JPEG) (default %(default)s)")
     p.add_argument("--threads", type=int, default=None, help="render threads (default: CPU count)")
     p.set_defaults(func=_cmd_synth)
 
@@ -140,7 +147,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     if args.scenes < 1 or args.views_per_scene < 2:
         raise InputError("--scenes must be >= 1 and --views-per-scene >= 2")
     config = SynthConfig(views=args.views_per_scene, width=width, height=height, seed=args.seed, split=args.split,
-                         photometric=not args.no_augment, finish=args.finish)
+                         photometric=not args.no_augment, finish=args.finish, tripod=not args.no_tripod)
     started, made, skipped = time.perf_counter(), 0, 0
     for _, meta in synthesize(args.out, args.scenes, config, progress=not getattr(args, "quiet", False),
                               threads=args.threads):

@@ -27,6 +27,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
+from edm_sfm.data import capture
 from edm_sfm.data import correspondence as corr
 from edm_sfm.data import layouts
 from edm_sfm.data import synthetic as syn
@@ -49,7 +50,8 @@ class SynthConfig:
     occlusion: float = 0.5
     photometric: bool = True
     tripod_probability: float = 0.3
-    finish: str = "mixed"  # "mixed" | "textureless" (plain walls, ceilings and floors; see layouts.FINISHES)
+    finish: str = "mixed"  # "mixed" | "textureless" | "empty-home" (see layouts.FINISHES)
+    tripod: bool = True  # False: no tripod in any view (empty-home: the capture's tripod; others: the random disc)
     version: int = FORMAT_VERSION
 
 
@@ -105,15 +107,30 @@ def render_scene(out_dir: Path, index: int, config: SynthConfig, threads: int | 
     started = time.perf_counter()
     gen = layouts.generate_scene(config.seed, index, config.split, finish=config.finish)
     rng = np.random.default_rng([tx.SPLIT_SEED[config.split], config.seed, index, 1])
-    poses_list = layouts.walk(gen, config.views, rng)
+    home = config.finish == "empty-home"
+    if home:  # a tripod-mounted capture: 0.8-4.5 m steps, 1.45-1.6 m high, one camera rig for the tour
+        poses_list = layouts.walk(gen, config.views, rng, (0.8, 4.5), (1.0, 2.5), (1.45, 1.6))
+        rig = capture.make_rig(config.width, config.height,
+                               np.random.default_rng([tx.SPLIT_SEED[config.split], config.seed, index, 2]),
+                               with_tripod=config.tripod)
+    else:
+        poses_list = layouts.walk(gen, config.views, rng)
     names = view_names(config.views)
     depths, poses = {}, {}
     for name, (R, t) in zip(names, poses_list):
-        tripod = float(rng.uniform(0.02, 0.07)) if rng.random() < config.tripod_probability else 0.0
+        tripod = 0.0
+        if not home:
+            tripod = float(rng.uniform(0.02, 0.07)) if rng.random() < config.tripod_probability else 0.0
+            tripod = tripod if config.tripod else 0.0
         view = syn.render_view(gen.scene, R, t, config.width, config.height, config.supersample,
                                occlusion=config.occlusion, tripod_radius=tripod, light_scale=config.light_scale,
                                threads=threads)
-        rgb = photometric(view["rgb"], rng) if config.photometric else tx.to_uint8(view["rgb"])
+        if home:
+            rgb = capture.apply(view["rgb"], rig, rng, augment=config.photometric)
+            if rig.tripod_alpha is not None:  # the tripod moves with the camera: no scene depth there
+                view["depth"] = np.where(rig.tripod_alpha > 0.01, np.float32(0.0), view["depth"])
+        else:
+            rgb = photometric(view["rgb"], rng) if config.photometric else tx.to_uint8(view["rgb"])
         cv2.imwrite(str(work / "images" / name), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         np.save(work / "depth" / (Path(name).stem + ".npy"), view["depth"])
         depths[name], poses[name] = view["depth"], (R, t)

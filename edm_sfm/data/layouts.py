@@ -21,7 +21,7 @@ from edm_sfm.data.synthetic import Mesh, Scene, SceneBuilder, box, cylinder, rec
 
 CELL = 0.1  # metres per plan cell
 SOLID = -1
-PLAN_KINDS = ("rect", "L", "corridor", "suite")
+PLAN_KINDS = ("rect", "L", "corridor", "suite")  # drawn at random; "home" (3-5 rooms) only on request
 DATA_TEXELS_PER_M = 110.0  # texture resolution of generated scenes (a 640-wide ERP pixel spans ~1 cm at 1 m)
 
 
@@ -70,9 +70,9 @@ def make_plan(rng: np.random.Generator, kind: str | None = None) -> Plan:
             j0 = margin + _cells(rng.uniform(0.5, max(0.6, d * CELL - 4.0)))
             rects.append((1, margin + w + 1, j0, margin + w + 1 + _cells(rng.uniform(2.5, 4.5)),
                           j0 + _cells(rng.uniform(2.5, 4.0))))
-    elif kind == "suite":
+    elif kind in ("suite", "home"):
         i0, j0 = margin, margin
-        for room in range(int(rng.integers(2, 4))):
+        for room in range(int(rng.integers(2, 4) if kind == "suite" else rng.integers(3, 6))):
             w, d = _cells(rng.uniform(2.8, 5.5)), _cells(rng.uniform(2.8, 5.0))
             rects.append((room, i0, j0, i0 + w, j0 + d))
             if rng.random() < 0.5:  # next room east, sharing a 0.1 m wall, shifted along it
@@ -178,7 +178,8 @@ class Palette:
     window: int
 
 
-FINISHES = ("mixed", "textureless")  # textureless: plain paint walls and ceilings, painted or carpeted floors
+# textureless: plain paint walls and ceilings, painted or carpeted floors; empty-home: see edm_sfm.data.empty_home
+FINISHES = ("mixed", "textureless", "empty-home")
 
 
 def _palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_rooms: int,
@@ -249,11 +250,13 @@ def _palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_
                    furniture=furniture, window=window)
 
 
-def _shell(b: SceneBuilder, plan: Plan, pal: Palette, rng: np.random.Generator) -> list[tuple]:
-    """Floors, ceilings and walls of a plan. Returns the exterior wall runs (axis, line, start, end, normal sign,
-    label) that windows may go on."""
+def _shell(b: SceneBuilder, plan: Plan, pal: Palette, rng: np.random.Generator,
+           shifts: list[tuple[float, float]] | None = None) -> list[tuple]:
+    """Floors, ceilings and walls of a plan (``shifts``: per space, the texture offset of its surfaces; default
+    random). Returns the wall runs that meet the floor, (axis, line, start, end, normal sign, label): windows
+    may go on them."""
     lab, heights = plan.labels, plan.heights
-    shifts = [tuple(rng.uniform(0, 3, 2)) for _ in heights]
+    shifts = [tuple(rng.uniform(0, 3, 2)) for _ in heights] if shifts is None else shifts
     for label in range(len(heights)):
         room = plan.room_of[label]
         floor, ceiling = pal.floor[room], pal.ceiling[room]
@@ -432,11 +435,20 @@ def generate_scene(seed: int, index: int = 0, split: str = "train", kind: str | 
                    finish: str = "mixed") -> GeneratedScene:
     """A random furnished indoor scene, deterministic from ``(seed, index, split, finish)``; texture sources and
     procedural seed streams come from the split's :class:`~edm_sfm.data.textures.TexturePool`. ``finish``
-    "textureless" gives every room plain walls and ceilings (furniture, frames and windows keep their textures)."""
+    "textureless" gives every room plain walls and ceilings (furniture, frames and windows keep their textures);
+    "empty-home" an unfurnished home of 3-5 rooms (:mod:`edm_sfm.data.empty_home`; ``kind`` default "home")."""
     if finish not in FINISHES:
         raise ValueError(f"unknown finish {finish!r} (choose from {', '.join(FINISHES)})")
     pool = tx.TexturePool(split)
     rng = np.random.default_rng([pool.seed_tag, seed, index])
+    if finish == "empty-home":
+        from edm_sfm.data import empty_home
+
+        plan = make_plan(rng, kind or "home")
+        b = SceneBuilder()
+        blocked = empty_home.build(b, plan, pool, rng)
+        scene = b.build(ambient=float(rng.uniform(0.4, 0.55)))
+        return GeneratedScene(scene, plan, _free_mask(plan, blocked, 0.4), (pool.seed_tag, seed, index))
     plan = make_plan(rng, kind)
     b = SceneBuilder()
     pal = _palette(b, rng, pool, len(set(plan.room_of)), finish)
@@ -458,11 +470,13 @@ def _route(free: np.ndarray, a: tuple[int, int], b: tuple[int, int]) -> np.ndarr
 
 
 def walk(gen: GeneratedScene, num_views: int, rng: np.random.Generator,
-         step_range: tuple[float, float] = (0.3, 3.0)) -> list[tuple[np.ndarray, np.ndarray]]:
+         step_range: tuple[float, float] = (0.3, 3.0), typical_step: tuple[float, float] = (0.5, 2.0),
+         height_range: tuple[float, float] = (1.25, 1.65)) -> list[tuple[np.ndarray, np.ndarray]]:
     """Camera poses ``(R, t)`` (cam_from_world) of a walk through the scene's rooms and doorways.
 
     Waypoints: free cells in every room in plan order, through the doorway centres; views are spaced
-    0.3-3 m (mostly 0.5-2 m) along the route, 1.2-1.7 m high, with random yaw and tilts mostly under 2°
+    ``step_range`` (default 0.3-3 m; 70 % of steps drawn from ``typical_step``) along the route, at a height
+    drawn once from ``height_range`` (+-5 cm a view, within 1.2-1.7 m), with random yaw and tilts mostly under 2°
     (at most 5°).
     """
     plan, free = gen.plan, gen.free
@@ -502,7 +516,7 @@ def walk(gen: GeneratedScene, num_views: int, rng: np.random.Generator,
     for _ in range(num_views):
         positions.append(s)
         for _ in range(20):  # the next position: a step along the route, bouncing at its ends
-            step = rng.uniform(0.5, 2.0) if rng.random() < 0.7 else rng.uniform(*step_range)
+            step = rng.uniform(*typical_step) if rng.random() < 0.7 else rng.uniform(*step_range)
             n = s + direction * step
             d = direction
             if n > length or n < 0:
@@ -518,7 +532,7 @@ def walk(gen: GeneratedScene, num_views: int, rng: np.random.Generator,
             fits = np.flatnonzero((dist >= step_range[0]) & (dist <= step_range[1]))
             if len(fits):
                 s = float(arc[fits[int(rng.integers(len(fits)))]])
-    base_height = rng.uniform(1.25, 1.65)
+    base_height = rng.uniform(*height_range)
     poses = []
     for s in positions:
         x, z = _at(xz, arc, s)
