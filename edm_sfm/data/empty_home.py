@@ -39,7 +39,7 @@ def palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_r
     floors = [floor(b, rng, pool.split) for _ in range(n_rooms)]
     trim = (0.95, 0.95, 0.94) if rng.random() < 0.7 else tuple(tx.jitter_colour((0.35, 0.25, 0.18), rng, 0.2))
     exterior = tx.random_crop(tx.photo(pool.colour[int(rng.integers(len(pool.colour)))]), _texels((1.2, 1.2)), rng)
-    bright = np.clip(0.86 + 0.2 * exterior.astype(np.float32) / 255.0, 0.0, 1.0)  # blown-out daylight
+    bright = np.clip(0.92 + 0.12 * exterior.astype(np.float32) / 255.0, 0.0, 1.0)  # blown-out daylight
     window = b.material("window_exterior", tx.to_uint8(bright), (1.2, 1.2), emissive=True)
     return lay.Palette(walls=walls, floor=floors, ceiling=ceilings, frame=paint("trim", trim, 0.004),
                        dark=paint("dark", (0.12, 0.11, 0.10), 0.01),
@@ -62,7 +62,7 @@ def floor(b: SceneBuilder, rng: np.random.Generator, split: str) -> int:
         names = cc0.names("tiles", split)
         return b.material("floor_tiles_cc0", cc0.tiles(names[int(rng.integers(len(names)))], rng), (size, size))
     return b.material("floor_wood", tx.wood(_texels((4.0, 4.0)), rng, plank_width=int(rng.integers(14, 24)),
-                                            base=tuple(tx.jitter_colour((0.58, 0.42, 0.27), rng, 0.2))), (4.0, 4.0))
+                                            base=tuple(tx.jitter_colour((0.50, 0.38, 0.27), rng, 0.12))), (4.0, 4.0))
 
 
 def _door_texture(shape: tuple[int, int], rgb, rng: np.random.Generator, panels: int) -> np.ndarray:
