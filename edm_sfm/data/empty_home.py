@@ -19,6 +19,7 @@ from edm_sfm.data.synthetic import Mesh, SceneBuilder, box, face_axes
 
 WHITES = ((0.93, 0.93, 0.92), (0.92, 0.91, 0.88), (0.90, 0.89, 0.85), (0.91, 0.91, 0.90), (0.88, 0.87, 0.84))
 FLOOR_TEXTURE_M = (1.6, 2.6)  # metres a shipped 512-texel texture covers (real tile / fabric scale)
+FLOOR_TEXELS_PER_M = 256.0  # procedural floors: a 2048-wide ERP pixel spans ~5 mm at the nadir from 1.5 m
 
 
 def _texels(size_m: tuple[float, float]) -> tuple[int, int]:
@@ -49,7 +50,8 @@ def palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_r
 
 
 def floor(b: SceneBuilder, rng: np.random.Generator, split: str) -> int:
-    """A floor material: real carpet (40 %), real tiles / stone (30 %) or procedural wood planks (30 %)."""
+    """A floor material: real carpet (40 %), real tiles / stone (35 %) or procedural wood planks (25 %; no wood
+    photo ships)."""
     r = rng.random()
     size = float(rng.uniform(*FLOOR_TEXTURE_M))
     if r < 0.4:
@@ -58,11 +60,13 @@ def floor(b: SceneBuilder, rng: np.random.Generator, split: str) -> int:
                                rng, 0.08)
         texture = cc0.carpet(names[int(rng.integers(len(names)))], tuple(rgb), float(rng.uniform(0.08, 0.16)))
         return b.material("floor_carpet_cc0", texture, (size, size))
-    if r < 0.7:
+    if r < 0.75:
         names = cc0.names("tiles", split)
         return b.material("floor_tiles_cc0", cc0.tiles(names[int(rng.integers(len(names)))], rng), (size, size))
-    return b.material("floor_wood", tx.wood(_texels((4.0, 4.0)), rng, plank_width=int(rng.integers(14, 24)),
-                                            base=tuple(tx.jitter_colour((0.50, 0.38, 0.27), rng, 0.12))), (4.0, 4.0))
+    shape = tx.texels((3.0, 3.0), FLOOR_TEXELS_PER_M)
+    texture = tx.wood(shape, rng, plank_width=int(rng.integers(28, 40)), plank_length=(300, 900),
+                      base=tuple(tx.jitter_colour((0.46, 0.36, 0.27), rng, 0.1)))
+    return b.material("floor_wood", texture, (3.0, 3.0))
 
 
 def _door_texture(shape: tuple[int, int], rgb, rng: np.random.Generator, panels: int) -> np.ndarray:
