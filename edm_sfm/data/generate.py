@@ -2,8 +2,9 @@
 
 One folder per scene (``scene_NNNN``)::
 
-    images/pano_NNN.png   RGB, photometric augmentations baked in (exposure, white balance, noise, JPEG)
-    depth/pano_NNN.npy    float32 (H, W), metres along the ray, 0 where there is no surface
+    images/pano_NNN.png   RGB, photometric augmentations baked in (exposure, white balance, noise, JPEG;
+                          finish empty-home: :mod:`edm_sfm.data.capture`, with the capture's fixed nadir tripod)
+    depth/pano_NNN.npy    float32 (H, W), metres along the ray, 0 where there is no surface (or the tripod)
     sparse/               COLMAP model: one EQUIRECTANGULAR camera, cam_from_world poses (pycolmap.Reconstruction)
     pairs.txt             "name_a name_b overlap" per line, every pair with overlap > 0 (min of both directions)
     scene.ply             the scene mesh (for dense-reconstruction evaluation)
