@@ -75,8 +75,7 @@ def make_rig(width: int, height: int, rng: np.random.Generator, with_tripod: boo
     """The fixed effects of one capture: tripod (unless ``with_tripod`` is False), vignetting (gain 0.65-0.85 at
     the lens borders), the back lens's gain (+-4 %, per channel +-2 %) feathered over +-1.5° of the seam, and a
     faint seam line (2-5 % darker, about a pixel wide)."""
-    from_nadir, _, from_axis = _angles(width, height)
-    del from_nadir
+    _, _, from_axis = _angles(width, height)
     border = rng.uniform(0.65, 0.85)
     vignette = 1.0 - (1.0 - border) * (from_axis / (math.pi / 2)) ** 2.5
     b = sphere.bearing_grid(width, height).astype(np.float32)
