@@ -2,13 +2,17 @@
 that it loads the authors' real-image weights (``aliked_lightglue``).
 
 Each layer is self-attention within an image (rotary encoding of keypoint positions) followed by
-cross-attention between the images; a final assignment layer scores every keypoint pair by a double softmax
-of descriptor similarities plus per-keypoint matchability. Matches are mutual best assignments above a
-threshold. This implementation runs every layer on every keypoint (no early exit or pruning: those save
-time on a GPU and change matches only at the margin).
+cross-attention between the images; an assignment layer scores every keypoint pair by a double softmax of
+descriptor similarities plus per-keypoint matchability. Matches are mutual best assignments above a
+threshold. Adaptive depth and width (the paper's inference scheme, on by default): after each layer a small
+head says how sure every keypoint is; the network stops once nearly all are sure (``depth_confidence``), and
+keypoints that are sure and unmatchable leave the attention (``width_confidence``). On a CPU that is most of
+the time of a pair that matches easily or not at all.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 import torch.nn.functional as F
@@ -108,19 +112,26 @@ class LightGlue(nn.Module):
 
     input_dims = {"aliked": 128, "disk": 128}
 
-    def __init__(self, features: str = "aliked", dim: int = 256, heads: int = 4, layers: int = 9):
+    def __init__(self, features: str = "aliked", dim: int = 256, heads: int = 4, layers: int = 9,
+                 depth_confidence: float = 0.95, width_confidence: float = 0.99):
         super().__init__()
+        self.depth_confidence, self.width_confidence = depth_confidence, width_confidence
         self.input_proj = nn.Linear(self.input_dims[features], dim)
         self.posenc = PositionEncoding(dim // heads)
         self.transformers = nn.ModuleList(TransformerLayer(dim, heads) for _ in range(layers))
         self.log_assignment = nn.ModuleList(MatchAssignment(dim) for _ in range(layers))
+        self.token_confidence = nn.ModuleList(nn.Sequential(nn.Linear(dim, 1), nn.Sigmoid()) for _ in range(layers - 1))
         state = load_state_dict(f"{features}_lightglue")
         for i in range(layers):  # older files name the blocks self_attn.i / cross_attn.i
             state = {k.replace(f"self_attn.{i}.", f"transformers.{i}.self_attn.")
                       .replace(f"cross_attn.{i}.", f"transformers.{i}.cross_attn."): v for k, v in state.items()}
-        state = {k: v for k, v in state.items() if not k.startswith(("token_confidence", "confidence_thresholds"))}
+        state = {k.replace(".token.", "."): v for k, v in state.items() if k != "confidence_thresholds"}
         self.load_state_dict(state)
         self.eval()
+
+    def _sure(self, layer: int) -> float:
+        """The confidence above which a keypoint counts as sure after ``layer`` (stricter early on)."""
+        return min(0.8 + 0.1 * math.exp(-4.0 * layer / len(self.transformers)), 1.0)
 
     @staticmethod
     def normalize(points: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -136,12 +147,29 @@ class LightGlue(nn.Module):
             return torch.zeros((0, 2), dtype=torch.long), torch.zeros(0)
         d0, d1 = self.input_proj(desc0[None]), self.input_proj(desc1[None])
         e0, e1 = self.posenc(points0[None]), self.posenc(points1[None])
-        for layer in self.transformers:
+        ids0 = torch.arange(len(points0), device=d0.device)  # the keypoints still in the attention
+        ids1 = torch.arange(len(points1), device=d0.device)
+        total = len(points0) + len(points1)
+        for i, layer in enumerate(self.transformers):
             d0, d1 = layer(d0, d1, e0, e1)
-        scores = self.log_assignment[-1](d0, d1)[0]
+            if i == len(self.transformers) - 1 or self.depth_confidence < 0:
+                continue
+            sure = self._sure(i)
+            c0, c1 = self.token_confidence[i](d0)[0, :, 0], self.token_confidence[i](d1)[0, :, 0]
+            if 1.0 - float((c0 < sure).sum() + (c1 < sure).sum()) / total > self.depth_confidence:
+                break  # pruned keypoints count as sure
+            if self.width_confidence > 0:
+                matchable = 1.0 - self.width_confidence
+                keep0 = (torch.sigmoid(self.log_assignment[i].matchability(d0))[0, :, 0] > matchable) | (c0 <= sure)
+                keep1 = (torch.sigmoid(self.log_assignment[i].matchability(d1))[0, :, 0] > matchable) | (c1 <= sure)
+                d0, e0, ids0 = d0[:, keep0], e0[..., keep0, :], ids0[keep0]
+                d1, e1, ids1 = d1[:, keep1], e1[..., keep1, :], ids1[keep1]
+            if len(ids0) == 0 or len(ids1) == 0:
+                return torch.zeros((0, 2), dtype=torch.long), torch.zeros(0)
+        scores = self.log_assignment[i](d0, d1)[0]
         best0, best1 = scores.max(dim=1), scores.max(dim=0)
-        index0 = torch.arange(len(points0), device=scores.device)
+        index0 = torch.arange(len(ids0), device=scores.device)
         mutual = best1.indices[best0.indices] == index0
         probability = best0.values.exp()
         keep = mutual & (probability > threshold)
-        return torch.stack([index0[keep], best0.indices[keep]], dim=1), probability[keep]
+        return torch.stack([ids0[keep], ids1[best0.indices[keep]]], dim=1), probability[keep]
