@@ -140,6 +140,9 @@ def _verify_and_store(
 ) -> None:
     """Two-view verification, quantisation of the inliers, and the database write of one pair."""
     id_a, id_b = ids
+    if len(matches) < options.min_inliers:  # cannot reach min_inliers: the same failure, without a RANSAC
+        db.write_pair(id_a, id_b, np.zeros((0, 2), np.uint32), PairGeometry.from_pose("failed", None, None))
+        return
     max_error_deg = options.max_error_px * 360.0 / matching_width
     pose = relative_pose(matches.bearings_a, matches.bearings_b, max_error_deg=max_error_deg, min_inliers=options.min_inliers)
     status = pose.status if pose.num_inliers >= options.min_inliers else "failed"
