@@ -223,16 +223,18 @@ def build_parser() -> argparse.ArgumentParser:
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     from .bench.dense import register as register_dense
     from .bench.sfm import register as register_sfm
+    from .bench.sift import register as register_sift
     from .bench.tour import register as register_tour
     from .bench.two_view import register as register_two_view
 
-    bench = sub.add_parser("bench", help="benchmarks that print numbers: two-view AUC, mappers, dense, whole tours",
+    bench = sub.add_parser("bench", help="benchmarks that print numbers: two-view AUC, mappers, dense, whole tours, SIFT against COLMAP's",
                            description="Benchmarks on datasets with ground truth; each prints a table (or JSON).")
     benches = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK", required=True)
     register_two_view(benches)
     register_sfm(benches)
     register_dense(benches)
     register_tour(benches)
+    register_sift(benches)
 
 
 def _quiet_colmap(verbose: bool) -> None:
