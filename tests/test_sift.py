@@ -1,0 +1,143 @@
+"""SIFT: features once per image (and from disk on a re-run), exact mutual-ratio matching, the seam."""
+
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from edm_sfm.errors import InputError
+from edm_sfm.images import read_rgb, scan_folder
+from edm_sfm.matching.base import FeatureMatcher
+from edm_sfm.matching.sift import SiftMatcher, mutual_ratio_matches
+
+
+@pytest.fixture(scope="module")
+def four(sample, tmp_path_factory):
+    """Four panoramas of the sample, at 512 wide, in a folder of their own."""
+    folder = tmp_path_factory.mktemp("four")
+    for info in scan_folder(sample["out_dir"] / "images")[:4]:
+        cv2.imwrite(str(folder / info.name), cv2.resize(cv2.imread(str(info.path)), (512, 256),
+                                                        interpolation=cv2.INTER_AREA))
+    return folder
+
+
+def _counting_matcher(monkeypatch) -> list:
+    """Make ``match_into_database`` use a real SiftMatcher whose ``features`` calls are recorded."""
+    import edm_sfm.sfm.pipeline as pipeline
+
+    calls = []
+    matcher = SiftMatcher()
+    real = matcher.features
+
+    def features(rgb):
+        calls.append(rgb.shape)
+        return real(rgb)
+
+    matcher.features = features
+    monkeypatch.setattr(pipeline, "load_matcher", lambda name, **options: matcher)
+    return calls
+
+
+def test_match_into_database_extracts_each_image_once_and_reuses_them_from_disk(four, tmp_path, monkeypatch):
+    from edm_sfm.colmap import ErpDatabase
+    from edm_sfm.sfm.pipeline import ReconstructOptions, match_into_database
+
+    assert isinstance(SiftMatcher(), FeatureMatcher)
+    calls = _counting_matcher(monkeypatch)
+    infos = scan_folder(four)
+    counts = match_into_database(infos, tmp_path / "database.db", ReconstructOptions(), progress=False)
+    assert counts["matched"] == 6 and len(calls) == 4 and counts["features_extracted"] == 4
+    assert counts["ok"] + counts["pure_rotation"] >= 3  # neighbouring views of one room verify
+    assert len(list((tmp_path / "features").glob("sift-*/*.npz"))) == 4
+    with ErpDatabase(tmp_path / "database.db") as db:
+        first = {pair: len(db.read_matches(*pair)) for pair in db.pairs()}
+
+    (tmp_path / "database.db").unlink()  # all pairs again, features from disk
+    again = match_into_database(infos, tmp_path / "database.db", ReconstructOptions(), progress=False)
+    assert again["matched"] == 6 and again["features_extracted"] == 0 and len(calls) == 4
+    with ErpDatabase(tmp_path / "database.db") as db:
+        assert {pair: len(db.read_matches(*pair)) for pair in db.pairs()} == first
+
+
+def test_features_of_other_options_are_not_reused(four, tmp_path):
+    from edm_sfm.sfm.pipeline import FeatureStore, _ImageCache
+
+    info = scan_folder(four)[0]
+    FeatureStore(SiftMatcher(), tmp_path, _ImageCache(None), {}).get(info)
+    other = FeatureStore(SiftMatcher(contrast_threshold=0.04), tmp_path, _ImageCache(None), {})
+    other.get(info)
+    assert other.extracted == 1 and len(list(tmp_path.glob("*/*.npz"))) == 2
+
+
+def test_match_equals_match_features_of_features(four):
+    a, b = (read_rgb(info.path) for info in scan_folder(four)[:2])
+    matcher = SiftMatcher()
+    direct = matcher.match(a, b)
+    split = matcher.match_features(matcher.features(a), matcher.features(b))
+    assert len(direct) > 20
+    np.testing.assert_array_equal(direct.points_a, split.points_a)
+    np.testing.assert_array_equal(direct.points_b, split.points_b)
+    np.testing.assert_array_equal(direct.scores, split.scores)
+
+
+def _reference_matches(desc_a, desc_b, ratio):
+    """Brute force with OpenCV: mutual nearest neighbours passing the ratio test."""
+    bf = cv2.BFMatcher(cv2.NORM_L2)
+    backward = {m.queryIdx: m.trainIdx for m in bf.match(desc_b, desc_a)}
+    return {(f.queryIdx, f.trainIdx) for f, s in bf.knnMatch(desc_a, desc_b, k=2)
+            if f.distance < ratio * s.distance and backward[f.trainIdx] == f.queryIdx}
+
+
+def test_mutual_ratio_matches_equal_brute_force():
+    rng = np.random.default_rng(0)
+    desc_b = rng.random((3000, 128), dtype=np.float32)
+    desc_a = np.concatenate([desc_b[:1500] + rng.normal(0, 0.05, (1500, 128)).astype(np.float32),
+                             rng.random((2700, 128), dtype=np.float32)])  # > 2048 rows: several chunks
+    desc_a /= np.linalg.norm(desc_a, axis=1, keepdims=True)
+    desc_b /= np.linalg.norm(desc_b, axis=1, keepdims=True)
+    idx_a, idx_b, scores = mutual_ratio_matches(desc_a, desc_b, 0.8)
+    assert set(zip(idx_a.tolist(), idx_b.tolist())) == _reference_matches(desc_a, desc_b, 0.8)
+    assert len(idx_a) > 1000 and np.all((scores > 0) & (scores <= 1))
+    assert len(mutual_ratio_matches(desc_a, desc_b[:1], 0.8)[0]) == 0
+
+
+def test_keypoints_across_the_seam_map_to_the_right_place(four):
+    """A panorama against itself turned by half a turn: every match lands W/2 away, also the ones that
+    detected across the seam (in the padding); the padded duplicates are dropped."""
+    rgb = read_rgb(scan_folder(four)[0].path)
+    width = rgb.shape[1]
+    rolled = np.roll(rgb, width // 2, axis=1)
+    matcher = SiftMatcher()
+    features = matcher.features(rgb)
+    assert np.all((features.points[:, 0] >= 0) & (features.points[:, 0] < width))
+    matches = matcher.match(rgb, rolled)
+    shift = (matches.points_b[:, 0] - matches.points_a[:, 0]) % width
+    assert len(matches) > 100 and np.median(np.abs(shift - width / 2)) < 0.05
+    assert np.mean(np.abs(shift - width / 2) < 1.0) > 0.95
+    near_seam = np.minimum(matches.points_a[:, 0], width - matches.points_a[:, 0]) < 8
+    assert near_seam.sum() >= 3
+    assert np.all(np.abs(shift[near_seam] - width / 2) < 1.0)
+    np.testing.assert_allclose(matches.points_a[:, 1], matches.points_b[:, 1], atol=0.05)
+
+
+def test_no_features_and_bad_options():
+    matcher = SiftMatcher()
+    empty = matcher.features(np.full((128, 256, 3), 128, np.uint8))
+    assert len(empty) == 0 and empty.descriptors.shape == (0, 128) and empty.size == (256, 128)
+    assert len(matcher.match_features(empty, empty)) == 0
+    with pytest.raises(InputError):
+        SiftMatcher(max_features=0)
+    with pytest.raises(InputError):
+        matcher.features(np.zeros((128, 256), np.uint8))
+
+
+def test_bench_sift_runs_both_sides(four, tmp_path, capsys):
+    from edm_sfm.cli import main
+
+    shutil.copytree(four, tmp_path / "images")
+    assert main(["bench", "sift", str(tmp_path / "images"), "--work", str(tmp_path / "work"), "--mapper", "none",
+                 "--sift", "contrast_threshold=0.02", "-q"]) == 0
+    out = capsys.readouterr().out
+    assert "ours" in out and "colmap" in out and "time ours / colmap" in out
+    assert main(["bench", "sift", str(tmp_path / "images"), "--work", str(tmp_path / "w"), "--sift", "bogus"]) == 2
