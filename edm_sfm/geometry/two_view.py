@@ -119,6 +119,9 @@ def eight_point(bearings_a: np.ndarray, bearings_b: np.ndarray) -> np.ndarray:
     """Linear 8-point essential matrix from unit bearings (..., n, 3), n >= 8, projected onto the
     essential manifold (singular values 1, 1, 0). Batched over leading axes."""
     A = (bearings_b[..., :, :, None] * bearings_a[..., :, None, :]).reshape(bearings_a.shape[:-1] + (9,))
+    if A.shape[-2] == 8:  # minimal samples: the last column of A^T's complete QR spans the null space (4x an SVD)
+        q, _ = np.linalg.qr(np.swapaxes(A, -1, -2), mode="complete")
+        return _project_essential(q[..., :, -1].reshape(A.shape[:-2] + (3, 3)))
     if A.shape[-2] < 9:  # a zero row keeps the null space and gives a full 9x9 V
         A = np.concatenate([A, np.zeros(A.shape[:-2] + (9 - A.shape[-2], 9))], axis=-2)
     _, _, Vt = np.linalg.svd(A, full_matrices=False)
