@@ -21,7 +21,8 @@ _CHUNK = 2048  # rows of the similarity matrix at a time (memory stays ~ _CHUNK 
 class SiftMatcher:
     """``load_matcher("sift", max_features=8192, contrast_threshold=0.02, ...)``.
 
-    ``contrast_threshold`` is OpenCV's (divided by the 3 layers per octave: 0.02 is COLMAP's peak threshold
+    ``max_features`` caps keypoint locations, as COLMAP's ``max_num_features`` (a location with a second
+    orientation gives two descriptors). ``contrast_threshold`` is OpenCV's (divided by the 3 layers per octave: 0.02 is COLMAP's peak threshold
     0.00667, OpenCV's default 0.04 twice that); OpenCV's SIFT always starts at the 2x upsampled octave
     (COLMAP's ``first_octave=-1``), ``precise_upscale`` makes that upsampling exact. ``dsp_scales`` > 1 pools
     each descriptor over that many support sizes from 1/6x to 3x (slower extraction, COLMAP's range).
@@ -57,14 +58,19 @@ class SiftMatcher:
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
         pad = min(self.seam_padding, width)
         padded = np.concatenate([gray[:, width - pad:], gray, gray[:, :pad]], axis=1)
-        # The cap applies to the padded image; ask for proportionally more and cut after dropping duplicates.
-        sift = self._detector(int(np.ceil(self.max_features * padded.shape[1] / width)))
+        # The cap applies to the padded image and counts orientations: ask for more, cut after dropping duplicates.
+        sift = self._detector(int(np.ceil(2 * self.max_features * padded.shape[1] / width)))
         keypoints = sift.detect(padded, None)
         # OpenCV puts pixel centres at integers; DESIGN.md §2 at +0.5.
         points = np.array([kp.pt for kp in keypoints], np.float64).reshape(-1, 2) + [0.5 - pad, 0.5]
         response = np.array([kp.response for kp in keypoints], np.float64)
         inside = np.flatnonzero((points[:, 0] >= 0) & (points[:, 0] < width))
-        inside = inside[np.argsort(-response[inside], kind="stable")[: self.max_features]]
+        inside = inside[np.argsort(-response[inside], kind="stable")]
+        # max_features counts locations, as COLMAP's max_num_features: a second orientation comes on top.
+        _, first, location = np.unique(points[inside], axis=0, return_index=True, return_inverse=True)
+        rank = np.empty(len(first), np.int64)
+        rank[np.argsort(first)] = np.arange(len(first))  # locations in order of their best response
+        inside = inside[rank[location.reshape(-1)] < self.max_features]
         keypoints = [keypoints[i] for i in inside]
         if not keypoints:
             return Features(np.zeros((0, 2)), np.zeros((0, 128), np.float32), np.zeros(0), (width, height))
