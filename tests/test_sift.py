@@ -141,3 +141,19 @@ def test_bench_sift_runs_both_sides(four, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "ours" in out and "colmap" in out and "time ours / colmap" in out
     assert main(["bench", "sift", str(tmp_path / "images"), "--work", str(tmp_path / "w"), "--sift", "bogus"]) == 2
+
+
+def test_pair_correctness_against_true_poses():
+    from edm_sfm.bench.sift import pair_is_correct
+    from edm_sfm.sphere import rotation_about_y
+
+    ra, rb = rotation_about_y(0.3), rotation_about_y(-1.0)
+    ca, cb = np.zeros(3), np.array([1.0, 0.0, 2.0])
+    truth = {"a": (ra, -ra @ ca), "b": (rb, -rb @ cb)}
+    rotation = rb @ ra.T
+    direction = -rb @ cb - rotation @ (-ra @ ca)
+    assert pair_is_correct(truth, "a", "b", rotation, 3.0 * direction)  # the scale of t is free
+    assert pair_is_correct(truth, "a", "b", rotation, np.zeros(3))  # pure rotation: the rotation alone
+    assert not pair_is_correct(truth, "a", "b", rotation, -direction)  # the twisted pair
+    assert not pair_is_correct(truth, "a", "b", rotation_about_y(0.05) @ rotation, direction)  # 2.9° off
+    assert not pair_is_correct(truth, "a", "b", None, None)
