@@ -178,12 +178,16 @@ def _iterations_needed(inlier_ratio: float, sample_size: int, confidence: float)
     return math.log(1.0 - confidence) / math.log1p(-p)
 
 
-def _ransac(fit, sin2_fn, ba, bb, sample_size, thr2, confidence, max_iterations, rng):
+def _ransac(fit, sin2_fn, ba, bb, sample_size, thr2, confidence, max_iterations, rng, min_inlier_ratio=0.0):
     """Generic vectorised MSAC with local optimisation. ``fit`` maps (..., n, 3) samples to models (..., 3, 3);
-    ``sin2_fn`` gives squared residuals (..., N). Returns (best model or None, inlier mask, iterations)."""
+    ``sin2_fn`` gives squared residuals (..., N). Returns (best model or None, inlier mask, iterations).
+
+    ``min_inlier_ratio``: a model with fewer inliers is of no use to the caller, so the iterations stop once a
+    model with that many would have been found with ``confidence`` (the usual bound, taken at that ratio)."""
     n = len(ba)
     best_model, best_cost, best_mask = None, math.inf, np.zeros(n, dtype=bool)
-    done, needed = 0, max_iterations
+    done = 0
+    needed = _iterations_needed(min_inlier_ratio, sample_size, confidence) if min_inlier_ratio > 0 else max_iterations
     while done < min(needed, max_iterations):
         k = int(min(_BATCH, max_iterations - done))
         idx = _sample(rng, n, k, sample_size)
@@ -215,7 +219,7 @@ def _ransac(fit, sin2_fn, ba, bb, sample_size, thr2, confidence, max_iterations,
                 break
         mask = r < thr2
         best_model, best_cost, best_mask = model, cost, mask
-        needed = _iterations_needed(mask.sum() / n, sample_size, confidence)
+        needed = _iterations_needed(max(mask.sum() / n, min_inlier_ratio), sample_size, confidence)
     return best_model, best_mask, done
 
 
@@ -388,7 +392,8 @@ def relative_pose(
         return out
 
     # essential model
-    E, mask, iters = _ransac(eight_point, _epipolar_sin2, ba, bb, 8, thr2, confidence, max_iterations, rng)
+    E, mask, iters = _ransac(eight_point, _epipolar_sin2, ba, bb, 8, thr2, confidence, max_iterations, rng,
+                             min_inlier_ratio=min(required / n, 1.0))
     info["essential_iterations"] = iters
     ess_ok = E is not None and mask.sum() >= required and not _degenerate_essential(ba[mask], bb[mask])
     if ess_ok:
