@@ -187,7 +187,8 @@ def _ransac(fit, sin2_fn, ba, bb, sample_size, thr2, confidence, max_iterations,
     n = len(ba)
     best_model, best_cost, best_mask = None, math.inf, np.zeros(n, dtype=bool)
     done = 0
-    needed = _iterations_needed(min_inlier_ratio, sample_size, confidence) if min_inlier_ratio > 0 else max_iterations
+    needed = max(_iterations_needed(min_inlier_ratio, sample_size, confidence), 1) if min_inlier_ratio > 0 \
+        else max_iterations
     while done < min(needed, max_iterations):
         k = int(min(_BATCH, max_iterations - done))
         idx = _sample(rng, n, k, sample_size)
