@@ -205,7 +205,8 @@ def format_table(result: dict) -> str:
     for side, row in rows.items():
         cells = ["—" if row.get(key) is None else fmt.format(row[key]) for _, key, fmt in columns]
         lines.append(f"{side:<8}" + "".join(f"{c:>13}" for c in cells))
-    lines.append(f"time ours / colmap: {result['time_ratio']:.2f}")
+    lines.append(f"time ours / colmap: {result['time_ratio']:.2f}  (matches/pair: median before verification; "
+                 "COLMAP keeps none for a pair under 15)")
     return "\n".join(lines)
 
 
