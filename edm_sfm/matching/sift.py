@@ -19,21 +19,24 @@ _CHUNK = 2048  # rows of the similarity matrix at a time (memory stays ~ _CHUNK 
 
 
 class SiftMatcher:
-    """``load_matcher("sift", max_features=8192, contrast_threshold=0.01, ...)``.
+    """``load_matcher("sift", max_features=8192, contrast_threshold=0.0125, ...)``.
 
     ``max_features`` caps keypoint locations, as COLMAP's ``max_num_features`` (a location with a second
-    orientation gives two descriptors). ``contrast_threshold`` is OpenCV's (divided by the 3 layers per octave: 0.02 is COLMAP's peak threshold
-    0.00667, OpenCV's default 0.04 twice that); OpenCV's SIFT always starts at the 2x upsampled octave
-    (COLMAP's ``first_octave=-1``), ``precise_upscale`` makes that upsampling exact. ``dsp_scales`` > 1 pools
-    each descriptor over that many support sizes from 1/6x to 3x (slower extraction, COLMAP's range).
-    The defaults are the measured best on textureless rendered tours (``edm-sfm bench sift``): half COLMAP's
-    contrast threshold verified 85 correct pairs of 198 where COLMAP's own (0.02) verified 72 and OpenCV's
-    default (0.04) 55; 0.005 gave 89 with 1.7x the features; pooling over 5 sizes 88 at 2.5x the extraction.
+    orientation gives two descriptors). ``contrast_threshold`` is OpenCV's, divided by the 3 layers per octave:
+    0.02 is COLMAP's peak threshold 0.00667, OpenCV's default 0.04 twice that. OpenCV's SIFT always starts at
+    the 2x upsampled octave (COLMAP's ``first_octave=-1``); ``precise_upscale`` makes that upsampling exact.
+    ``dsp_scales`` > 1 pools each descriptor over that many support sizes from 1/6x to 3x (COLMAP's range).
+
+    The default threshold is measured (``edm-sfm bench sift``, 6 textureless rendered tours at 1024 wide,
+    correct verified pairs of 396): 0.04 gave 55 and 0.02 72 (first 3 tours of 198 pairs), 0.01 85 there and
+    254 on all 6, 0.0125 244 (COLMAP's own SIFT 237). 0.0125 rather than 0.01 because at 512 wide 0.01 lets in
+    a marginal pair that costs the mapper two panoramas on the tour test. 0.005 gave 89 of 198 at 1.7x the
+    features; pooling over 5 sizes 88 at 2.5x the extraction time, so neither is the default.
     """
 
     name = "sift"
 
-    def __init__(self, max_features: int = 8192, ratio: float = 0.8, contrast_threshold: float = 0.01,
+    def __init__(self, max_features: int = 8192, ratio: float = 0.8, contrast_threshold: float = 0.0125,
                  edge_threshold: float = 10.0, precise_upscale: bool = True, dsp_scales: int = 1,
                  seam_padding: int = 96):
         if max_features < 1 or not 0 < ratio <= 1 or contrast_threshold < 0 or dsp_scales < 1 or seam_padding < 0:
