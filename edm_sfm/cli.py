@@ -227,7 +227,8 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     from .bench.tour import register as register_tour
     from .bench.two_view import register as register_two_view
 
-    bench = sub.add_parser("bench", help="benchmarks that print numbers: two-view AUC, mappers, dense, whole tours, SIFT against COLMAP's",
+    bench = sub.add_parser("bench", help="benchmarks that print numbers: two-view AUC, mappers, dense, whole tours, "
+                           "SIFT against COLMAP's",
                            description="Benchmarks on datasets with ground truth; each prints a table (or JSON).")
     benches = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK", required=True)
     register_two_view(benches)

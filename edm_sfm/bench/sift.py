@@ -249,7 +249,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                               description=__doc__.split("\n\n")[1].replace("\n", " ") + " Set OMP_NUM_THREADS to "
                               "--threads for numpy's share of ours.")
     p.add_argument("images", type=Path, help="a folder of ERP panoramas, or a scene folder (images/, sparse/)")
-    p.add_argument("--work", type=Path, required=True, help="folder for the two sides: WORK/ours/ and WORK/colmap/ are emptied first")
+    p.add_argument("--work", type=Path, required=True,
+                   help="folder for the two sides: WORK/ours/ and WORK/colmap/ are emptied first")
     p.add_argument("--max-size", type=int, default=None, metavar="PX", help="width both sides work at "
                    "(default: full resolution)")
     p.add_argument("--threads", type=int, default=1, help="threads of COLMAP and OpenCV (default %(default)s)")

@@ -109,7 +109,8 @@ class SiftMatcher:
         return self.match_features(self.features(rgb_a), self.features(rgb_b))
 
 
-def mutual_ratio_matches(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def mutual_ratio_matches(desc_a: np.ndarray, desc_b: np.ndarray,
+                         ratio: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Indices (a, b) of mutual nearest neighbours of unit-norm descriptors whose nearest distance is below
     ``ratio`` times the second nearest (in A -> B), and their scores 1 - d1/d2."""
     n_a, n_b = len(desc_a), len(desc_b)
