@@ -119,6 +119,9 @@ def eight_point(bearings_a: np.ndarray, bearings_b: np.ndarray) -> np.ndarray:
     """Linear 8-point essential matrix from unit bearings (..., n, 3), n >= 8, projected onto the
     essential manifold (singular values 1, 1, 0). Batched over leading axes."""
     A = (bearings_b[..., :, :, None] * bearings_a[..., :, None, :]).reshape(bearings_a.shape[:-1] + (9,))
+    if A.shape[-2] == 8:  # minimal samples: the last column of A^T's complete QR spans the null space (4x an SVD)
+        q, _ = np.linalg.qr(np.swapaxes(A, -1, -2), mode="complete")
+        return _project_essential(q[..., :, -1].reshape(A.shape[:-2] + (3, 3)))
     if A.shape[-2] < 9:  # a zero row keeps the null space and gives a full 9x9 V
         A = np.concatenate([A, np.zeros(A.shape[:-2] + (9 - A.shape[-2], 9))], axis=-2)
     _, _, Vt = np.linalg.svd(A, full_matrices=False)
@@ -175,12 +178,17 @@ def _iterations_needed(inlier_ratio: float, sample_size: int, confidence: float)
     return math.log(1.0 - confidence) / math.log1p(-p)
 
 
-def _ransac(fit, sin2_fn, ba, bb, sample_size, thr2, confidence, max_iterations, rng):
+def _ransac(fit, sin2_fn, ba, bb, sample_size, thr2, confidence, max_iterations, rng, min_inlier_ratio=0.0):
     """Generic vectorised MSAC with local optimisation. ``fit`` maps (..., n, 3) samples to models (..., 3, 3);
-    ``sin2_fn`` gives squared residuals (..., N). Returns (best model or None, inlier mask, iterations)."""
+    ``sin2_fn`` gives squared residuals (..., N). Returns (best model or None, inlier mask, iterations).
+
+    ``min_inlier_ratio``: a model with fewer inliers is of no use to the caller, so the iterations stop once a
+    model with that many would have been found with ``confidence`` (the usual bound, taken at that ratio)."""
     n = len(ba)
     best_model, best_cost, best_mask = None, math.inf, np.zeros(n, dtype=bool)
-    done, needed = 0, max_iterations
+    done = 0
+    needed = max(_iterations_needed(min_inlier_ratio, sample_size, confidence), 1) if min_inlier_ratio > 0 \
+        else max_iterations
     while done < min(needed, max_iterations):
         k = int(min(_BATCH, max_iterations - done))
         idx = _sample(rng, n, k, sample_size)
@@ -212,7 +220,7 @@ def _ransac(fit, sin2_fn, ba, bb, sample_size, thr2, confidence, max_iterations,
                 break
         mask = r < thr2
         best_model, best_cost, best_mask = model, cost, mask
-        needed = _iterations_needed(mask.sum() / n, sample_size, confidence)
+        needed = _iterations_needed(max(mask.sum() / n, min_inlier_ratio), sample_size, confidence)
     return best_model, best_mask, done
 
 
@@ -385,7 +393,8 @@ def relative_pose(
         return out
 
     # essential model
-    E, mask, iters = _ransac(eight_point, _epipolar_sin2, ba, bb, 8, thr2, confidence, max_iterations, rng)
+    E, mask, iters = _ransac(eight_point, _epipolar_sin2, ba, bb, 8, thr2, confidence, max_iterations, rng,
+                             min_inlier_ratio=min(required / n, 1.0))
     info["essential_iterations"] = iters
     ess_ok = E is not None and mask.sum() >= required and not _degenerate_essential(ba[mask], bb[mask])
     if ess_ok:
