@@ -268,23 +268,13 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def parse_options(text: str) -> dict:
     """``k=v,k=v`` -> a dict of ints, floats or booleans."""
-    out = {}
-    for item in filter(None, text.split(",")):
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise InputError(f"--sift {text!r}: expected key=value pairs")
-        low = value.lower()
-        if low in ("true", "false"):
-            out[key] = low == "true"
-        else:
-            try:
-                out[key] = int(value)
-            except ValueError:
-                try:
-                    out[key] = float(value)
-                except ValueError:
-                    raise InputError(f"--sift {item!r}: the value must be a number or true/false") from None
-    return out
+    from edm_sfm.bench.two_view import parse_key_values
+
+    options = parse_key_values(text, f"--sift {text}")
+    for key, value in options.items():
+        if isinstance(value, str):
+            raise InputError(f"--sift {key}={value}: the value must be a number or true/false")
+    return options
 
 
 def main(args: argparse.Namespace) -> int:

@@ -196,14 +196,16 @@ def format_table(results: dict) -> str:
     return "\n".join(lines)
 
 
-def parse_matcher_spec(spec: str) -> tuple[str, dict]:
-    """``"aliked:projection=erp,max_keypoints=2048"`` -> ("aliked", {"projection": "erp", "max_keypoints": 2048})."""
-    name, _, rest = spec.partition(":")
+def parse_key_values(text: str, where: str) -> dict:
+    """``"a=1,b=0.5,c=true,d=erp"`` -> {"a": 1, "b": 0.5, "c": True, "d": "erp"}; InputError naming ``where``."""
     options: dict = {}
-    for item in filter(None, rest.split(",")):
+    for item in filter(None, text.split(",")):
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise InputError(f"matcher option {item!r} in {spec!r}: write KEY=VALUE")
+            raise InputError(f"{where}: option {item!r} must be written KEY=VALUE")
+        if value.lower() in ("true", "false"):
+            options[key] = value.lower() == "true"
+            continue
         for kind in (int, float):
             try:
                 options[key] = kind(value)
@@ -212,7 +214,13 @@ def parse_matcher_spec(spec: str) -> tuple[str, dict]:
                 continue
         else:
             options[key] = value
-    return name, options
+    return options
+
+
+def parse_matcher_spec(spec: str) -> tuple[str, dict]:
+    """``"aliked:projection=erp,max_keypoints=2048"`` -> ("aliked", {"projection": "erp", "max_keypoints": 2048})."""
+    name, _, rest = spec.partition(":")
+    return name, parse_key_values(rest, f"--matcher {spec}")
 
 
 def build_matchers(names: Sequence[str], weights: str | None, official: str | None, device: str) -> dict:
