@@ -117,6 +117,7 @@ class _Stages:
     def __init__(self, progress: bool):
         self.progress, self.timings, self.counts = progress, {}, {}
         self.rounds: list[dict] = []  # bundle-adjustment statistics
+        self.reason = ""  # why no model was built (one line), when none is
         self.loss: dict = {}  # the later BAs' loss and the residual tail that chose it
         self._start = time.perf_counter()
 
@@ -133,6 +134,12 @@ class _Stages:
 
     def stats(self) -> dict:
         return {"timings_s": self.timings, "counts": self.counts}
+
+    def stop(self, reason: str) -> None:
+        """Record why the mapper stops without a model (the first reason wins)."""
+        if not self.reason:
+            self.reason = reason
+            log.warning("gtsam mapper: no model: %s", reason)
 
 
 def _poses(rotations: dict[int, np.ndarray], centres: dict[int, np.ndarray]) -> Poses:
@@ -195,8 +202,9 @@ def _scale_factor(scale: ScaleFrom, graph: ViewGraph, poses: Poses, points: np.n
             return scale.value / height
         log.warning("no floor found below the cameras: the scale falls back to a median baseline of 1")
     baselines = [np.linalg.norm(centres[i] - centres[j]) for i, j in graph.edges if i in centres and j in centres]
+    baselines = [b for b in baselines if b > 1e-12]  # pure-rotation neighbours share a centre
     target = scale.value if scale.kind == "baseline" else 1.0
-    return target / float(np.median(baselines))
+    return target / float(np.median(baselines)) if baselines else 1.0
 
 
 def _apply_gauge(poses: Poses, points: np.ndarray, first: int, scale: float) -> tuple[Poses, np.ndarray]:
@@ -270,10 +278,15 @@ def _global_poses(database_path: Path, options: GtsamMapperOptions, stages: _Sta
     stages.done("view_graph", images=len(graph.names), pairs=loaded, cycle_outliers=len(removed),
                 edges=len(graph.edges), component=len(graph.nodes()))
     if len(graph.nodes()) < 2:
+        stages.stop(f"no verified pair with at least {options.min_inliers} inliers" if not loaded else
+                    "no verified pair is left after the rotation-cycle check")
         return graph, {}
 
     rotations, rot_stats = rot.average_rotations(graph, options.rotation_max_residual_deg)
     stages.done("rotations", **rot_stats)
+    if len(rotations) < 2:
+        stages.stop("rotation averaging left no consistent pair (every pair disagrees with the others' rotations)")
+        return graph, {}
 
     centres, tr_stats = trans.recover_positions(graph, rotations, mfas=options.mfas)
     _register_pure_rotations(graph, centres, rotations)
@@ -281,6 +294,9 @@ def _global_poses(database_path: Path, options: GtsamMapperOptions, stages: _Sta
     keep_nodes(graph, largest_component(graph))
     poses = _poses(rotations, {i: c for i, c in centres.items() if i in graph.nodes()})
     stages.done("translations", **tr_stats, positioned=len(poses))
+    if len(poses) < 2:
+        stages.stop("no pair with a baseline (only pure rotations): camera positions cannot be recovered"
+                    if not tr_stats["direction_edges"] else "translation averaging positioned fewer than 2 images")
     return graph, poses
 
 
@@ -330,6 +346,9 @@ def _refine(graph: ViewGraph, poses: Poses, options: GtsamMapperOptions, stages:
     if options.pose_graph:
         poses, pg_stats = _scaled_pose_graph(graph, tracks, poses, options.pose_graph_loss)
         stages.done("pose_graph", **pg_stats)
+    if not tracks.used().any():
+        stages.stop("the verified pairs share no tracks")
+        return tracks, {}
     triangulate(tracks, poses, refine=False)
     loose = options.init_max_error_deg * 3
     filter_stats = filter_tracks(tracks, poses, loose, options.min_tri_angle_deg, complete=False)
@@ -344,12 +363,16 @@ def _refine(graph: ViewGraph, poses: Poses, options: GtsamMapperOptions, stages:
     for k, gate in enumerate([*gates, None]):  # the last round only adjusts, on more tracks
         per_image = options.ba_tracks_per_image if gate is not None else final_per_image
         selection = select_tracks(tracks, per_image)
+        if not (tracks.used() & selection[tracks.track]).any():
+            stages.stop("no 3D point triangulates within the error gates (too little parallax or wrong pairs)")
+            return tracks, {}
         poses, stats = bundle_adjust(tracks, poses, min(poses), bundle, selection)
         if gate is not None:
             stats["after_filter"] = filter_tracks(tracks, poses, float(gate), options.min_tri_angle_deg,
                                                   retriangulate=~selection)
             poses = _drop_weak_images(tracks, poses, options.min_observations)
             if len(poses) < 2:
+                stages.stop(f"fewer than 2 images keep {options.min_observations} observations after bundle adjustment")
                 return tracks, {}
         if k == 0:  # the first round's residuals choose the loss of the others
             bundle, stages.loss = _choose_bundle(tracks, poses, selection, bundle, options.gaussian_bundle, pixel_deg)
@@ -363,25 +386,10 @@ def _refine(graph: ViewGraph, poses: Poses, options: GtsamMapperOptions, stages:
     return tracks, poses
 
 
-def run_gtsam_mapper(database_path: str | os.PathLike, image_dir: str | os.PathLike | None,
-                     options: GtsamMapperOptions | None = None,
-                     progress: bool = True) -> tuple[pycolmap.Reconstruction | None, dict]:
-    """Map a verified ERP database; returns (model or None, stats).
-
-    ``stats``: ``timings_s`` (seconds per stage: view_graph, rotations, translations, tracks, pose_graph, triangulation,
-    bundle_adjustment, output), ``counts`` (per stage), ``registered``, ``images``, ``points3D``, ``scale``,
-    ``bundle_rounds`` (LM statistics), ``bundle_loss`` (the later BAs' loss and the residual tail that chose it)
-    and ``mean_angular_error_deg``. ``image_dir`` (optional) colours the points.
-    """
-    options = options or GtsamMapperOptions()
-    scale = parse_scale_from(options.scale_from)
-    database_path = Path(database_path)
-    if database_path.is_dir():
-        database_path = database_path / "database.db"
-    if not database_path.is_file():
-        raise InputError(f"no database at {database_path}")
-    stages = _Stages(progress)
+def _map(database_path: Path, options: GtsamMapperOptions, stages: _Stages) -> tuple[ViewGraph, Poses, Tracks | None]:
+    """Global poses, bundle adjustment and resection rounds; fewer than 2 poses when no model can be built."""
     graph, poses = _global_poses(database_path, options, stages)
+    tracks = None
     if len(poses) >= 2:
         tracks, poses = _refine(graph, poses, options, stages)
     full = load_view_graph(database_path, options.min_inliers) if options.resection_rounds else None
@@ -391,8 +399,42 @@ def run_gtsam_mapper(database_path: str | os.PathLike, image_dir: str | os.PathL
         if not counts["registered"]:
             break
         tracks, poses = _refine(graph, poses, replace(options, pose_graph=False), stages)
+    return graph, poses, tracks
+
+
+def run_gtsam_mapper(database_path: str | os.PathLike, image_dir: str | os.PathLike | None,
+                     options: GtsamMapperOptions | None = None,
+                     progress: bool = True) -> tuple[pycolmap.Reconstruction | None, dict]:
+    """Map a verified ERP database; returns (model or None, stats).
+
+    ``stats``: ``timings_s`` (seconds per stage: view_graph, rotations, translations, tracks, pose_graph, triangulation,
+    bundle_adjustment, output), ``counts`` (per stage), ``registered``, ``images``, ``points3D``, ``scale``,
+    ``bundle_rounds`` (LM statistics), ``bundle_loss`` (the later BAs' loss and the residual tail that chose it)
+    and ``mean_angular_error_deg``; without a model, ``reason`` (one line: why). ``image_dir`` (optional) colours
+    the points. Whatever the database holds (no pairs, pure rotations only, pairs that disagree), it returns.
+    """
+    options = options or GtsamMapperOptions()
+    scale = parse_scale_from(options.scale_from)
+    database_path = Path(database_path)
+    if database_path.is_dir():
+        database_path = database_path / "database.db"
+    if not database_path.is_file():
+        raise InputError(f"no database at {database_path}")
+    stages = _Stages(progress)
+    try:
+        graph, poses, tracks = _map(database_path, options, stages)
+    except (ValueError, RuntimeError, IndexError, KeyError, np.linalg.LinAlgError) as error:  # never a traceback
+        log.warning("gtsam mapper failed", exc_info=True)
+        stages.stop(f"the mapper failed ({type(error).__name__}: {error})")
+        graph, poses, tracks = None, {}, None
     if len(poses) < 2:
-        return None, {**stages.stats(), "registered": 0, "images": len(graph.names)}
+        stages.stop("fewer than 2 images registered")
+        if graph is None:
+            with ErpDatabase(database_path) as db:
+                images = len(db.image_ids())
+        else:
+            images = len(graph.names)
+        return None, {**stages.stats(), "registered": 0, "images": images, "reason": stages.reason}
 
     scale_stats: dict = {"kind": scale.kind, "value": scale.value}
     factor = _scale_factor(scale, graph, poses, tracks.points, scale_stats)

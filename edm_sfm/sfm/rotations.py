@@ -93,9 +93,11 @@ def average_rotations(graph: ViewGraph, max_residual_deg: float = 5.0, rounds: i
 
     Shonan initialisation, then up to ``rounds`` of robust refinement, each dropping the edges with a
     residual above ``max_residual_deg`` (and the nodes that lose their component). Returns
-    ``(rotations cam_from_world, stats)``.
+    ``(rotations cam_from_world, stats)``; empty rotations when no edge is left.
     """
     stats = {"edges_in": len(graph.edges), "removed_rotation_outliers": 0, "initialisation": "shonan"}
+    if not graph.edges:
+        return {}, {**stats, "median_residual_deg": float("nan"), "edges_out": 0}
     try:
         rotations = shonan_rotations(graph)
     except RuntimeError as error:  # "did not converge for given max_p": the relaxation is not tight
@@ -111,6 +113,8 @@ def average_rotations(graph: ViewGraph, max_residual_deg: float = 5.0, rounds: i
         stats["removed_rotation_outliers"] += len(bad)
         keep_nodes(graph, largest_component(graph))
         rotations = {k: v for k, v in rotations.items() if k in graph.nodes()}
+        if not graph.edges:  # every edge disagreed with the averaged rotations: nothing left to refine
+            break
     residuals = edge_residuals_deg(graph, rotations)
     stats["median_residual_deg"] = float(np.median(list(residuals.values()))) if residuals else float("nan")
     stats["edges_out"] = len(graph.edges)

@@ -1,0 +1,53 @@
+"""The gtsam mapper on databases it cannot map: it returns no model and a one-line reason, never a traceback."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from edm_sfm.colmap.database import ErpDatabase, PairGeometry
+from edm_sfm.geometry import rotation_from_axis_angle
+from edm_sfm.sfm.gtsam_mapper import run_gtsam_mapper
+
+_MATCHES = np.stack([np.arange(40), np.arange(40)], axis=1).astype(np.uint32)
+
+
+def _database(path, num_images: int, edges) -> str:
+    """A real COLMAP database: ``num_images`` ERP images with 100 keypoints each, and ``edges`` as
+    (i, j, status, R, t) two-view geometries with 40 inlier matches (none for "failed")."""
+    rng = np.random.default_rng(0)
+    with ErpDatabase(path) as db:
+        ids = [db.add_image(f"{k}.jpg", 400, 200) for k in range(num_images)]
+        for i in ids:
+            db.set_keypoints(i, rng.uniform([0, 0], [400, 200], (100, 2)).astype(np.float32))
+        for i, j, status, rotation, translation in edges:
+            matches = np.zeros((0, 2), np.uint32) if status == "failed" else _MATCHES
+            db.write_pair(ids[i], ids[j], matches, PairGeometry.from_pose(status, rotation, translation,
+                                                                          None if status == "failed" else matches))
+    return str(path)
+
+
+def _turn(deg: float) -> np.ndarray:
+    return rotation_from_axis_angle([0.0, np.radians(deg), 0.0])
+
+
+CASES = {
+    "all rejected": (3, [(0, 1, "failed", np.eye(3), np.zeros(3)), (1, 2, "failed", np.eye(3), np.zeros(3))],
+                     "no verified pair"),
+    "all pure rotations": (3, [(0, 1, "pure_rotation", _turn(20), np.zeros(3)),
+                               (1, 2, "pure_rotation", _turn(15), np.zeros(3))], "only pure rotations"),
+    # a loop of four pairs whose rotations compose to 40 degrees: robust averaging rejects every pair
+    "no rotations left": (4, [(0, 1, "ok", _turn(40), np.array([1.0, 0.0, 0.0])),
+                              (1, 2, "ok", np.eye(3), np.array([0.0, 0.0, 1.0])),
+                              (2, 3, "ok", np.eye(3), np.array([-1.0, 0.0, 0.0])),
+                              (0, 3, "ok", np.eye(3), np.array([0.0, 0.0, 1.0]))], "rotation averaging"),
+    "one pair, no tracks": (3, [(0, 1, "ok", np.eye(3), np.array([1.0, 0.0, 0.0]))], "no tracks"),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_no_model_with_a_reason(tmp_path, name):
+    num_images, edges, words = CASES[name]
+    rec, stats = run_gtsam_mapper(_database(tmp_path / "database.db", num_images, edges), None, progress=False)
+    assert rec is None and stats["registered"] == 0 and stats["images"] == num_images
+    assert words in stats["reason"] and "\n" not in stats["reason"]
