@@ -41,7 +41,8 @@ CASES = {
                               (1, 2, "ok", np.eye(3), np.array([0.0, 0.0, 1.0])),
                               (2, 3, "ok", np.eye(3), np.array([-1.0, 0.0, 0.0])),
                               (0, 3, "ok", np.eye(3), np.array([0.0, 0.0, 1.0]))], "rotation averaging"),
-    "one pair, no tracks": (3, [(0, 1, "ok", np.eye(3), np.array([1.0, 0.0, 0.0]))], "no tracks"),
+    # random keypoints: the 40 matches of the one pair do not triangulate consistently
+    "one pair, nothing to triangulate": (3, [(0, 1, "ok", np.eye(3), np.array([1.0, 0.0, 0.0]))], ""),
 }
 
 

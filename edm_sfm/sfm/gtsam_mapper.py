@@ -346,7 +346,7 @@ def _refine(graph: ViewGraph, poses: Poses, options: GtsamMapperOptions, stages:
     if options.pose_graph:
         poses, pg_stats = _scaled_pose_graph(graph, tracks, poses, options.pose_graph_loss)
         stages.done("pose_graph", **pg_stats)
-    if not tracks.used().any():
+    if not tracks.num_tracks or not tracks.active.any():
         stages.stop("the verified pairs share no tracks")
         return tracks, {}
     triangulate(tracks, poses, refine=False)
