@@ -1,0 +1,147 @@
+"""Two-view verification that can say no: is a pair's relative pose geometry, or a fit to matches of two
+unrelated panoramas?
+
+:func:`relative_pose` finds the model (essential or rotation-only) with the most inliers; a matcher that always
+returns thousands of matches (a dense one, EDM) gives it a model with hundreds of inliers on any pair. The
+verdict of :func:`verify_pose` works on the matches and the pose only (any matcher), in this order; the first
+test that fails names the reason:
+
+1. **support**: the solver found a model with at least ``min_inliers`` inliers;
+2. **chance** (a-contrario): the same RANSAC, run on the same matches with B's ends shuffled (pairing destroyed,
+   the distribution of bearings kept), ``null_trials`` times. The inliers the best of those collects is what this
+   threshold and this many matches give by chance; the pose must collect ``min_lift`` times as many. Shuffling
+   makes the false matches independent; a dense matcher's false matches are not (a smooth warp between unrelated
+   rooms is locally coherent) and collect several times the shuffled count, so where chance is large (many
+   matches, as only a dense matcher gives) the factor rises to ``dense_lift``;
+3. **spread**: the inliers cover at least ``min_coverage`` of the sphere in *both* images (equal-area cells of a
+   coarse grid), so a pose fitted to a patch of coincidental matches (or to a cluster at the epipoles) fails.
+
+The accepted status is the solver's ("ok" with a baseline, or "pure_rotation"); a rejected pair is "failed".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .two_view import (RelativePose, _epipolar_sin2, _ransac, _rotation_sin2, _unit_rows, eight_point, kabsch,
+                       relative_pose)
+
+
+@dataclass
+class VerifyOptions:
+    """Thresholds of :func:`verify_pose` (chosen on ``edm-sfm bench verify``)."""
+
+    min_inliers: int = 15
+    # inliers / the best inlier count of shuffled matches: min_lift where chance is small (few matches: the
+    # shuffled null is what false matches give), rising to dense_lift where chance reaches dense_chance (a dense
+    # matcher's false matches are correlated, and collect up to ~7x the shuffled count: measured on 131 unrelated
+    # pairs with EDM)
+    min_lift: float = 2.5
+    dense_lift: float = 8.0
+    dense_chance: int = 50
+    null_trials: int = 3  # shuffles
+    null_iterations: int = 1000  # RANSAC hypotheses per shuffle
+    min_coverage: float = 0.09  # fraction of the sphere's cells holding an inlier, in each image (7 of 72)
+    grid_bands: int = 6  # equal-area grid: bands uniform in y = sin(latitude), 2 x as many sectors (72 cells)
+    seed: int = 0
+
+
+@dataclass
+class Verdict:
+    """``accepted``; ``status`` for the database ("ok", "pure_rotation" or "failed"); ``reason``, one line
+    ("ok: 812 inliers, ..." or "failed: inliers cover 4 % of the sphere"); ``stats``, the numbers tested."""
+
+    accepted: bool
+    status: str
+    reason: str
+    stats: dict = field(default_factory=dict)
+
+
+def sphere_coverage(bearings: np.ndarray, bands: int = 6) -> float:
+    """Fraction of the sphere's area in the cells (equal-area grid of ``bands`` x ``2 bands``) that hold a bearing."""
+    b, valid = _unit_rows(np.asarray(bearings, dtype=np.float64).reshape(-1, 3))
+    b = b[valid]
+    if not len(b):
+        return 0.0
+    band = np.clip(((b[:, 1] + 1.0) * 0.5 * bands).astype(int), 0, bands - 1)
+    sector = np.clip(((np.arctan2(b[:, 0], b[:, 2]) + math.pi) / (2 * math.pi) * 2 * bands).astype(int),
+                     0, 2 * bands - 1)
+    return len(np.unique(band * 2 * bands + sector)) / (2 * bands * bands)
+
+
+def chance_inliers(bearings_a: np.ndarray, bearings_b: np.ndarray, max_error_deg: float, rotation_only: bool,
+                   trials: int = 3, iterations: int = 1000, seed: int = 0) -> int:
+    """The most inliers the solver's RANSAC (essential, or rotation-only) finds on ``trials`` shufflings of B's
+    bearings against A's: what the threshold gives by chance."""
+    ba, va = _unit_rows(np.asarray(bearings_a, dtype=np.float64).reshape(-1, 3))
+    bb, vb = _unit_rows(np.asarray(bearings_b, dtype=np.float64).reshape(-1, 3))
+    ba, bb = ba[va & vb], bb[va & vb]
+    size = 2 if rotation_only else 8
+    if len(ba) <= size:
+        return 0
+    fit, residual = (kabsch, _rotation_sin2) if rotation_only else (eight_point, _epipolar_sin2)
+    thr2 = math.sin(math.radians(max_error_deg)) ** 2
+    rng = np.random.default_rng(seed)
+    best = 0
+    for _ in range(trials):
+        _, mask, _ = _ransac(fit, residual, ba, bb[rng.permutation(len(bb))], size, thr2, 0.9999, iterations, rng)
+        best = max(best, int(mask.sum()))
+    return best
+
+
+def required_lift(chance: int, options: VerifyOptions) -> float:
+    """The factor over the chance inliers a pose needs: ``min_lift`` rising linearly to ``dense_lift`` at
+    ``dense_chance`` chance inliers."""
+    share = min(1.0, chance / max(options.dense_chance, 1))
+    return options.min_lift + (options.dense_lift - options.min_lift) * share
+
+
+def verify_pose(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarray, max_error_deg: float,
+                options: VerifyOptions | None = None) -> Verdict:
+    """The verdict on a pose from :func:`relative_pose` of these bearings (N, 3) at this threshold."""
+    options = options or VerifyOptions()
+    n, k = len(bearings_a), pose.num_inliers
+    stats: dict = {"matches": n, "inliers": k, "inlier_ratio": round(k / max(n, 1), 4), "solver": pose.status}
+    if pose.status == "failed" or k < options.min_inliers:
+        why = pose.info.get("reason") if pose.status == "failed" else None
+        why = why or f"{k} inliers, fewer than {options.min_inliers}"
+        return Verdict(False, "failed", f"failed: {why}", stats)
+
+    rotation_only = pose.status == "pure_rotation"
+    chance = chance_inliers(bearings_a, bearings_b, max_error_deg, rotation_only, options.null_trials,
+                            options.null_iterations, options.seed)
+    stats["chance_inliers"] = chance
+    stats["lift"] = round(k / max(chance, 1), 2)
+    ba, bb = np.asarray(bearings_a)[pose.inliers], np.asarray(bearings_b)[pose.inliers]
+    coverage = min(sphere_coverage(ba, options.grid_bands), sphere_coverage(bb, options.grid_bands))
+    stats["coverage"] = round(coverage, 4)
+    lift = required_lift(chance, options)
+    if k < lift * max(chance, 1):
+        return Verdict(False, "failed", f"failed: {k} inliers not above chance ({chance} for shuffled matches, "
+                       f"{lift:.1f}x needed)", stats)
+    if coverage < options.min_coverage:
+        return Verdict(False, "failed", f"failed: inliers cover {100 * coverage:.0f} % of the sphere", stats)
+    return Verdict(True, pose.status, f"{pose.status}: {k} inliers ({100 * k / max(n, 1):.0f} %, {stats['lift']:.0f}x "
+                   f"chance), covering {100 * coverage:.0f} % of the sphere", stats)
+
+
+def verify_matches(bearings_a: np.ndarray, bearings_b: np.ndarray, scores: np.ndarray | None, max_error_deg: float,
+                   min_inliers: int = 15, options: VerifyOptions | None = None) -> tuple[RelativePose, Verdict]:
+    """:func:`relative_pose`, then :func:`verify_pose` on it. ``scores`` (the matcher's, unused by the decision)
+    are summarised in the statistics."""
+    options = options or VerifyOptions(min_inliers=min_inliers)
+    pose = relative_pose(bearings_a, bearings_b, max_error_deg=max_error_deg, min_inliers=min_inliers)
+    verdict = verify_pose(pose, bearings_a, bearings_b, max_error_deg, options)
+    if scores is not None and len(scores) and pose.num_inliers:
+        verdict.stats["median_inlier_score"] = round(float(np.median(np.asarray(scores)[pose.inliers])), 4)
+    return pose, verdict
+
+
+def failure_kind(reason: str) -> str:
+    """A failure reason without its numbers ("failed: inliers cover 3 % of the sphere" -> "inliers cover of the
+    sphere"), for counting reasons over many pairs."""
+    text = reason.removeprefix("failed:").split("(")[0]
+    return " ".join(w for w in text.split() if not any(c.isdigit() for c in w) and w != "%")

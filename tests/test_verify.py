@@ -1,0 +1,130 @@
+"""Two-view verification says no to pairs that do not overlap, with a reason, and yes to pairs that do."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from edm_sfm.geometry import rotation_from_axis_angle
+from edm_sfm.geometry.verify import VerifyOptions, failure_kind, sphere_coverage, verify_matches
+
+POLYHAVEN = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "polyhaven_indoor"
+if not POLYHAVEN.is_dir():
+    POLYHAVEN = Path("/work/shared/data/polyhaven_indoor")
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _room_pair(n: int, outliers: float, rng: np.random.Generator, cap_deg: float | None = None):
+    """Bearings of points on the walls of a 6 x 3 x 5 m room seen by two cameras 1 m apart (plus a turn), with
+    0.05 degree noise and a fraction of random matches; ``cap_deg``: only points within that angle of +z in A."""
+    points = rng.uniform([-3, -1.5, -2.5], [3, 1.5, 2.5], (n * 4, 3))
+    face = rng.integers(0, 3, len(points))
+    points[np.arange(len(points)), face] = np.sign(points[np.arange(len(points)), face]) * np.array([3, 1.5, 2.5])[face]
+    R, t = rotation_from_axis_angle([0.05, 0.6, -0.02]), np.array([0.8, 0.1, 0.5])
+    if cap_deg is not None:  # points at 1.5 - 2.5 m straight ahead instead
+        z = rng.uniform(1.5, 2.5, len(points))
+        half = np.tan(np.radians(cap_deg)) / np.sqrt(2)
+        points = np.stack([rng.uniform(-half, half, len(z)) * z, rng.uniform(-half, half, len(z)) * z, z], axis=1)
+    points = points[:n]
+    ba = _unit(points)
+    bb = _unit(points @ R.T + t)
+    noise = np.radians(0.05)
+    ba, bb = _unit(ba + rng.normal(0, noise, ba.shape)), _unit(bb + rng.normal(0, noise, bb.shape))
+    bad = rng.random(len(ba)) < outliers
+    bb[bad] = _unit(rng.normal(size=(bad.sum(), 3)))
+    return ba, bb
+
+
+def test_sphere_coverage_counts_equal_area_cells():
+    rng = np.random.default_rng(0)
+    assert sphere_coverage(np.array([[0.0, 0.0, 1.0]])) == pytest.approx(1 / 72)
+    assert sphere_coverage(np.zeros((0, 3))) == 0.0
+    assert sphere_coverage(rng.normal(size=(20000, 3))) == 1.0
+
+
+def test_random_matches_fail_with_a_reason():
+    rng = np.random.default_rng(1)
+    ba, bb = _unit(rng.normal(size=(3000, 3))), _unit(rng.normal(size=(3000, 3)))
+    _, verdict = verify_matches(ba, bb, None, max_error_deg=0.7)
+    assert not verdict.accepted and verdict.status == "failed" and verdict.reason.startswith("failed: ")
+
+
+def test_true_geometry_with_outliers_is_accepted():
+    ba, bb = _room_pair(800, 0.5, np.random.default_rng(2))
+    pose, verdict = verify_matches(ba, bb, None, max_error_deg=0.7)
+    assert verdict.accepted and verdict.status == "ok" and pose.num_inliers > 300, verdict.reason
+
+
+def test_pure_rotation_is_accepted():
+    rng = np.random.default_rng(3)
+    ba = _unit(rng.normal(size=(600, 3)))
+    bb = _unit(ba @ rotation_from_axis_angle([0.3, -1.0, 0.2]).T + rng.normal(0, 1e-3, ba.shape))
+    _, verdict = verify_matches(ba, bb, None, max_error_deg=0.7)
+    assert verdict.accepted and verdict.status == "pure_rotation", verdict.reason
+
+
+def test_geometry_on_a_small_patch_fails_on_coverage():
+    """Real geometry, but all of it within 12 degrees of one direction: too little of the sphere to trust (shuffled
+    matches of one patch also stay close, so the chance test alone rejects it too)."""
+    ba, bb = _room_pair(400, 0.3, np.random.default_rng(4), cap_deg=12.0)
+    _, verdict = verify_matches(ba, bb, None, max_error_deg=0.7)
+    assert not verdict.accepted and verdict.reason.startswith("failed: "), verdict.reason
+    _, verdict = verify_matches(ba, bb, None, max_error_deg=0.7, options=VerifyOptions(min_lift=1.0, dense_lift=1.0))
+    assert not verdict.accepted and "of the sphere" in verdict.reason, verdict.reason
+
+
+def test_failure_kind_drops_the_numbers():
+    assert failure_kind("failed: inliers cover 3 % of the sphere") == "inliers cover of the sphere"
+    assert failure_kind("failed: 40 inliers not above chance (30 for shuffled matches)") == "inliers not above chance"
+
+
+# --- real matchers on rendered scenes ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    """Two data-engine scenes of different layouts, 3 views each at 512x256."""
+    from edm_sfm.data.generate import SynthConfig, render_scene, scene_name
+
+    root = tmp_path_factory.mktemp("verify_scenes")
+    config = SynthConfig(views=3, width=512, height=256, split="test")
+    for index in (0, 1):
+        render_scene(root, index, config, threads=1)
+    return [root / scene_name(index) for index in (0, 1)]
+
+
+def _verdict(matcher_name: str, path_a: Path, path_b: Path):
+    from edm_sfm.images import read_rgb
+    from edm_sfm.matching import load_matcher
+
+    rgb_a, rgb_b = read_rgb(path_a), read_rgb(path_b)
+    matches = load_matcher(matcher_name).match(rgb_a, rgb_b)
+    return verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, 2.0 * 360.0 / rgb_a.shape[1])[1]
+
+
+@pytest.mark.parametrize("matcher_name", ["sift", "edm"])
+def test_matcher_on_two_different_scenes_is_rejected(scenes, matcher_name):
+    verdict = _verdict(matcher_name, scenes[0] / "images" / "pano_000.png", scenes[1] / "images" / "pano_000.png")
+    assert not verdict.accepted and verdict.reason.startswith("failed: "), verdict.reason
+
+
+@pytest.mark.parametrize("matcher_name", ["sift", "edm"])
+def test_matcher_on_an_overlapping_pair_is_accepted(scenes, matcher_name):
+    from edm_sfm.data.generate import read_pairs
+
+    a, b, overlap = max(read_pairs(scenes[0] / "pairs.txt"), key=lambda p: p[2])
+    assert overlap > 0.5
+    verdict = _verdict(matcher_name, scenes[0] / "images" / a, scenes[0] / "images" / b)
+    assert verdict.accepted, verdict.reason
+
+
+@pytest.mark.skipif(not POLYHAVEN.is_dir(), reason="no ../shared/data/polyhaven_indoor (CC0 panoramas)")
+@pytest.mark.parametrize("matcher_name", ["sift", "edm"])
+def test_matcher_on_two_different_real_rooms_is_rejected(matcher_name):
+    verdict = _verdict(matcher_name, POLYHAVEN / "neon_photostudio.jpg", POLYHAVEN / "provence_studio.jpg")
+    assert not verdict.accepted and verdict.reason.startswith("failed: "), verdict.reason
