@@ -90,6 +90,11 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
         matcher_options=_matcher_options(args) if args.matcher == "edm" else {},
     )
     report = reconstruct(args.images, args.out, options, progress=not args.quiet)
+    if not report["registered"]:
+        pairs = report["pairs"]
+        print(f"edm-sfm: no model: {report['no_model_reason']} ({pairs['ok'] + pairs['pure_rotation']} of "
+              f"{pairs['selected']} pairs verified; see {args.out}/report.json)", file=sys.stderr)
+        return 1
     if not args.quiet:
         print(f"registered {report['registered']}/{report['images']} panoramas, {report['points3D']} points "
               f"-> {args.out}/sparse/0, {args.out}/points.ply, {args.out}/report.json")
@@ -154,17 +159,20 @@ def _add_match(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_match(args: argparse.Namespace) -> int:
-    from .geometry import relative_pose
+    import numpy as np
+
+    from .geometry.verify import verify_matches
     from .images import read_rgb
     from .matching import load_matcher
     from .viz import draw_matches, write_rgb
 
     rgb_a, rgb_b = read_rgb(args.a, args.max_size), read_rgb(args.b, args.max_size)
     matches = load_matcher(args.matcher, **(_matcher_options(args) if args.matcher == "edm" else {})).match(rgb_a, rgb_b)
-    pose = relative_pose(matches.bearings_a, matches.bearings_b, max_error_deg=2.0 * 360.0 / rgb_a.shape[1])
-    write_rgb(args.out, draw_matches(rgb_a, rgb_b, matches, pose.inliers))
+    pose, verdict = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, 2.0 * 360.0 / rgb_a.shape[1])
+    inliers = pose.inliers if verdict.accepted else np.zeros(len(matches), bool)
+    write_rgb(args.out, draw_matches(rgb_a, rgb_b, matches, inliers))
     if not args.quiet:
-        print(f"{len(matches)} matches, {pose.num_inliers} inliers, pose: {pose.status} -> {args.out}")
+        print(f"{len(matches)} matches, {pose.num_inliers} inliers, pose: {verdict.reason} -> {args.out}")
     return 0
 
 
@@ -225,14 +233,16 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     from .bench.sfm import register as register_sfm
     from .bench.tour import register as register_tour
     from .bench.two_view import register as register_two_view
+    from .bench.verify import register as register_verify
 
-    bench = sub.add_parser("bench", help="benchmarks that print numbers: two-view AUC, mappers, dense, whole tours",
+    bench = sub.add_parser("bench", help="benchmarks that print numbers: two-view AUC, mappers, dense, whole tours, verification",
                            description="Benchmarks on datasets with ground truth; each prints a table (or JSON).")
     benches = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK", required=True)
     register_two_view(benches)
     register_sfm(benches)
     register_dense(benches)
     register_tour(benches)
+    register_verify(benches)
 
 
 def _quiet_colmap(verbose: bool) -> None:

@@ -52,3 +52,25 @@ def test_no_model_with_a_reason(tmp_path, name):
     rec, stats = run_gtsam_mapper(_database(tmp_path / "database.db", num_images, edges), None, progress=False)
     assert rec is None and stats["registered"] == 0 and stats["images"] == num_images
     assert words in stats["reason"] and "\n" not in stats["reason"]
+
+
+def test_reconstruct_reports_why_and_the_cli_says_it(tmp_path, capsys):
+    """An all-rejected database (two unrelated noise images): the report names the reason, the CLI prints it."""
+    import cv2
+
+    from edm_sfm.cli import main
+
+    rng = np.random.default_rng(1)
+    images = tmp_path / "images"
+    images.mkdir()
+    for k in range(2):  # smooth random blobs: SIFT finds features but the two images have nothing in common
+        noise = cv2.GaussianBlur(rng.uniform(0, 255, (128, 256, 3)).astype(np.float32), (0, 0), 2.0)
+        cv2.imwrite(str(images / f"{k}.png"), np.clip((noise - 128) * 4 + 128, 0, 255).astype(np.uint8))
+    code = main(["reconstruct", str(images), str(tmp_path / "out"), "-q"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "no model" in err and "Traceback" not in err
+    import json
+
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["registered"] == 0 and report["no_model_reason"]

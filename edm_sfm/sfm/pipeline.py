@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import tempfile
 import time
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -21,7 +21,7 @@ from tqdm import tqdm
 from ..colmap import Config, ErpDatabase, KeypointQuantizer, PairGeometry, run_mapper, write_model, write_points_ply
 from ..errors import InputError
 from ..fileio import write_json
-from ..geometry import relative_pose
+from ..geometry.verify import failure_kind, verify_matches
 from ..images import ImageInfo, load_mask, mask_lookup, nadir_mask, read_rgb, scan_folder
 from ..matching import load_matcher, select_pairs
 from ..matching.base import FeatureMatcher, Features, Matcher, Matches
@@ -137,12 +137,14 @@ class FeatureStore:
 def _verify_and_store(
     db: ErpDatabase, quantizer: KeypointQuantizer, ids: tuple[int, int], matches: Matches,
     options: ReconstructOptions, matching_width: int,
-) -> None:
-    """Two-view verification, quantisation of the inliers, and the database write of one pair."""
+) -> str:
+    """Two-view verification (:func:`~edm_sfm.geometry.verify.verify_matches`), quantisation of the inliers,
+    and the database write of one pair. Returns the verdict's one-line reason (e.g. "failed: inliers cover ...")."""
     id_a, id_b = ids
     max_error_deg = options.max_error_px * 360.0 / matching_width
-    pose = relative_pose(matches.bearings_a, matches.bearings_b, max_error_deg=max_error_deg, min_inliers=options.min_inliers)
-    status = pose.status if pose.num_inliers >= options.min_inliers else "failed"
+    pose, verdict = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, max_error_deg,
+                                   min_inliers=options.min_inliers)
+    status = verdict.status
     if status == "failed":
         index_matches = np.zeros((0, 2), np.uint32)
     else:
@@ -152,6 +154,7 @@ def _verify_and_store(
         db.set_keypoints(id_b, quantizer.keypoints(id_b))
     geometry = PairGeometry.from_pose(status, pose.rotation, pose.translation, index_matches)
     db.write_pair(id_a, id_b, index_matches, geometry)
+    return verdict.reason
 
 
 def _database_pair_statistics(db: ErpDatabase) -> dict:
@@ -172,8 +175,9 @@ def match_into_database(
     infos: list[ImageInfo], database_path: Path, options: ReconstructOptions, progress: bool = True
 ) -> dict:
     """Fill the database with verified matches for the selected pairs; returns pair counts for the report:
-    ``selected``, ``matched`` (this run; the rest were already in the database) and, over the whole
-    database, ``ok``, ``pure_rotation``, ``failed`` and ``median_inliers``."""
+    ``selected``, ``matched`` (this run; the rest were already in the database), over the whole
+    database, ``ok``, ``pure_rotation``, ``failed`` and ``median_inliers``, and ``failure_reasons``: this run's
+    rejected pairs by reason (e.g. ``{"inliers not above chance": 3}``)."""
     pairs = select_pairs(len(infos), options.pairs, options.window)
     matcher = load_matcher(options.matcher, **options.matcher_options)
     masks = _masks(infos, options)
@@ -189,6 +193,7 @@ def match_into_database(
             needed = sorted({k for pair in todo for k in pair})
             for k in tqdm(needed, desc=f"features ({options.matcher})", unit="image", disable=not progress):
                 store.get(infos[k])
+        reasons: Counter = Counter()
         for i, j in tqdm(todo, desc=f"matching ({options.matcher})", unit="pair", disable=not progress):
             if store is not None:
                 matches = store.match(infos[i], infos[j])
@@ -197,8 +202,11 @@ def match_into_database(
                 rgb_a, rgb_b = cache.get(infos[i]), cache.get(infos[j])
                 matches = match_pair(matcher, rgb_a, rgb_b, infos[i], infos[j], masks)
                 width = rgb_a.shape[1]
-            _verify_and_store(db, quantizer, (ids[i], ids[j]), matches, options, width)
-        counts = {"selected": len(pairs), "matched": len(todo), **_database_pair_statistics(db)}
+            reason = _verify_and_store(db, quantizer, (ids[i], ids[j]), matches, options, width)
+            if reason.startswith("failed"):
+                reasons[failure_kind(reason)] += 1
+        counts = {"selected": len(pairs), "matched": len(todo), **_database_pair_statistics(db),
+                  "failure_reasons": dict(reasons.most_common())}
         if store is not None:
             counts["features_extracted"] = store.extracted
         return counts
@@ -265,8 +273,10 @@ def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions
         "mapper": mapper_stats,
         "options": asdict(options),
     }
+    if reconstruction is None:
+        report["no_model_reason"] = mapper_stats.get("reason") or f"{options.mapper} built no model"
     write_json(out / "report.json", report)
     if reconstruction is None:
-        log.warning("the mapper built no model: see %s for the verified pairs", out / "database.db")
+        log.warning("no model (%s): see %s for the verified pairs", report["no_model_reason"], out / "database.db")
     return report
 
