@@ -79,8 +79,8 @@ def test_geometry_on_a_small_patch_fails_on_coverage():
 
 
 def test_failure_kind_drops_the_numbers():
-    assert failure_kind("failed: inliers cover 3 % of the sphere") == "inliers cover of the sphere"
-    assert failure_kind("failed: 40 inliers not above chance (30 for shuffled matches)") == "inliers not above chance"
+    assert failure_kind("failed: inliers cover 3 % of the sphere") == "inliers cover N % of the sphere"
+    assert failure_kind("failed: 40 inliers not above chance (30 for shuffled matches)") == "N inliers not above chance"
 
 
 # --- real matchers on rendered scenes ---------------------------------------------------------------------------

@@ -201,13 +201,19 @@ def run(pairs: list[Pair], matchers: list[str], work: Path, options: VerifyOptio
     return rows
 
 
+def _solver_accepts(row: dict) -> bool:
+    """What verification accepted before this verifier: a pose from the solver with at least 15 inliers."""
+    return row["solver"] != "failed" and row["inliers"] >= 15
+
+
 def summarize(rows: list[dict]) -> dict:
-    """Per matcher and set: pairs and accepted; per matcher the false-accept and true-accept rates and the
+    """Per matcher and set: pairs, accepted and ``solver_only`` (accepted by the solver's own tests); per matcher the false-accept and true-accept rates and the
     counts of the failure reasons (first word group before the number)."""
     out: dict = {}
     for matcher in dict.fromkeys(r["matcher"] for r in rows):
         mine = [r for r in rows if r["matcher"] == matcher]
-        sets = {s: {"pairs": sum(r["set"] == s for r in mine), "accepted": sum(r["accepted"] for r in mine if r["set"] == s)}
+        sets = {s: {"pairs": sum(r["set"] == s for r in mine), "accepted": sum(r["accepted"] for r in mine if r["set"] == s),
+                    "solver_only": sum(_solver_accepts(r) for r in mine if r["set"] == s)}
                 for s in dict.fromkeys(r["set"] for r in mine)}
         neg = [r for r in mine if r["set"] in SHOULD_FAIL]
         pos = [r for r in mine if r["set"] in SHOULD_PASS]
@@ -225,12 +231,12 @@ def summarize(rows: list[dict]) -> dict:
 
 
 def format_table(summary: dict) -> str:
-    lines = [f"{'matcher':<8}{'set':<18}{'should':>8}{'pairs':>7}{'accepted':>10}{'rate':>8}"]
+    lines = [f"{'matcher':<8}{'set':<18}{'should':>8}{'pairs':>7}{'accepted':>10}{'rate':>8}{'solver only':>13}"]
     for matcher, s in summary.items():
         for name, c in s["sets"].items():
             should = "fail" if name in SHOULD_FAIL else "pass"
             lines.append(f"{matcher:<8}{name:<18}{should:>8}{c['pairs']:>7}{c['accepted']:>10}"
-                         f"{100.0 * c['accepted'] / max(c['pairs'], 1):>7.1f}%")
+                         f"{100.0 * c['accepted'] / max(c['pairs'], 1):>7.1f}%{c['solver_only']:>13}")
         lines.append(f"{matcher:<8}{'false accepts':<18}{'':>8}{s['negatives']:>7}{'':>10}{100 * s['false_accept']:>7.1f}%")
         lines.append(f"{matcher:<8}{'true accepts':<18}{'':>8}{s['positives']:>7}{'':>10}{100 * s['true_accept']:>7.1f}%")
         r = s["synth_overlap_right_pose"]

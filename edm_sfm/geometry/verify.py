@@ -141,7 +141,7 @@ def verify_matches(bearings_a: np.ndarray, bearings_b: np.ndarray, scores: np.nd
 
 
 def failure_kind(reason: str) -> str:
-    """A failure reason without its numbers ("failed: inliers cover 3 % of the sphere" -> "inliers cover of the
-    sphere"), for counting reasons over many pairs."""
+    """A failure reason with its numbers as N ("failed: inliers cover 3 % of the sphere" -> "inliers cover N % of
+    the sphere"), for counting reasons over many pairs."""
     text = reason.removeprefix("failed:").split("(")[0]
-    return " ".join(w for w in text.split() if not any(c.isdigit() for c in w) and w != "%")
+    return " ".join("N" if any(c.isdigit() for c in w) else w for w in text.split())

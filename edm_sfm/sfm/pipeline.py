@@ -177,7 +177,7 @@ def match_into_database(
     """Fill the database with verified matches for the selected pairs; returns pair counts for the report:
     ``selected``, ``matched`` (this run; the rest were already in the database), over the whole
     database, ``ok``, ``pure_rotation``, ``failed`` and ``median_inliers``, and ``failure_reasons``: this run's
-    rejected pairs by reason (e.g. ``{"inliers not above chance": 3}``)."""
+    rejected pairs by reason (e.g. ``{"N inliers not above chance": 3}``)."""
     pairs = select_pairs(len(infos), options.pairs, options.window)
     matcher = load_matcher(options.matcher, **options.matcher_options)
     masks = _masks(infos, options)
