@@ -14,7 +14,11 @@ test that fails names the reason:
    rooms is locally coherent) and collect several times the shuffled count, so where chance is large (many
    matches, as only a dense matcher gives) the factor rises to ``dense_lift``;
 3. **spread**: the inliers cover at least ``min_coverage`` of the sphere in *both* images (equal-area cells of a
-   coarse grid), so a pose fitted to a patch of coincidental matches (or to a cluster at the epipoles) fails.
+   coarse grid; ``dense_coverage`` where chance is large, as above), so a pose fitted to a patch of coincidental
+   matches (or to a cluster at the epipoles) fails.
+
+The thresholds were chosen on ``edm-sfm bench verify`` (SIFT and EDM; rendered walk-throughs, Replica and CC0
+panoramas), the same pairs its figures are measured on: there is no held-out set yet.
 
 The accepted status is the solver's ("ok" with a baseline, or "pure_rotation"); a rejected pair is "failed".
 """
@@ -44,7 +48,8 @@ class VerifyOptions:
     dense_chance: int = 50
     null_trials: int = 3  # shuffles
     null_iterations: int = 1000  # RANSAC hypotheses per shuffle
-    min_coverage: float = 0.09  # fraction of the sphere's cells holding an inlier, in each image (7 of 72)
+    min_coverage: float = 0.09  # fraction of the sphere's cells holding an inlier, in each image (7 of 72) ...
+    dense_coverage: float = 0.12  # ... rising to this (9 of 72) where chance reaches dense_chance
     grid_bands: int = 6  # equal-area grid: bands uniform in y = sin(latitude), 2 x as many sectors (72 cells)
     seed: int = 0
 
@@ -92,11 +97,20 @@ def chance_inliers(bearings_a: np.ndarray, bearings_b: np.ndarray, max_error_deg
     return best
 
 
+def _dense_share(chance: int, options: VerifyOptions) -> float:
+    """0 for few chance inliers (independent false matches) rising linearly to 1 at ``dense_chance``."""
+    return min(1.0, chance / max(options.dense_chance, 1))
+
+
 def required_lift(chance: int, options: VerifyOptions) -> float:
     """The factor over the chance inliers a pose needs: ``min_lift`` rising linearly to ``dense_lift`` at
     ``dense_chance`` chance inliers."""
-    share = min(1.0, chance / max(options.dense_chance, 1))
-    return options.min_lift + (options.dense_lift - options.min_lift) * share
+    return options.min_lift + (options.dense_lift - options.min_lift) * _dense_share(chance, options)
+
+
+def required_coverage(chance: int, options: VerifyOptions) -> float:
+    """The sphere fraction the inliers must cover in each image: ``min_coverage`` rising to ``dense_coverage``."""
+    return options.min_coverage + (options.dense_coverage - options.min_coverage) * _dense_share(chance, options)
 
 
 def verify_pose(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarray, max_error_deg: float,
@@ -122,7 +136,7 @@ def verify_pose(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarr
     if k < lift * max(chance, 1):
         return Verdict(False, "failed", f"failed: {k} inliers not above chance ({chance} for shuffled matches, "
                        f"{lift:.1f}x needed)", stats)
-    if coverage < options.min_coverage:
+    if coverage < required_coverage(chance, options):
         return Verdict(False, "failed", f"failed: inliers cover {100 * coverage:.0f} % of the sphere", stats)
     return Verdict(True, pose.status, f"{pose.status}: {k} inliers ({100 * k / max(n, 1):.0f} %, {stats['lift']:.0f}x "
                    f"chance), covering {100 * coverage:.0f} % of the sphere", stats)
