@@ -128,3 +128,19 @@ def test_matcher_on_an_overlapping_pair_is_accepted(scenes, matcher_name):
 def test_matcher_on_two_different_real_rooms_is_rejected(matcher_name):
     verdict = _verdict(matcher_name, POLYHAVEN / "neon_photostudio.jpg", POLYHAVEN / "provence_studio.jpg")
     assert not verdict.accepted and verdict.reason.startswith("failed: "), verdict.reason
+
+
+def test_bench_verify_rates_and_table():
+    from edm_sfm.bench.verify import format_table, summarize
+
+    def row(name, accepted, solver="ok", inliers=100):
+        return {"matcher": "sift", "set": name, "accepted": accepted, "reason": "ok" if accepted else
+                "failed: 40 inliers not above chance (30 for shuffled matches)", "solver": solver, "inliers": inliers}
+
+    rows = [row("synth-apart", False), row("synth-apart", True), row("synth-overlap", True),
+            row("synth-overlap", False, "failed", 3)]
+    summary = summarize(rows)["sift"]
+    assert summary["false_accept"] == 0.5 and summary["true_accept"] == 0.5
+    assert summary["sets"]["synth-apart"]["solver_only"] == 2 and summary["sets"]["synth-overlap"]["solver_only"] == 1
+    assert summary["reasons"]["N inliers not above chance"] == 2
+    assert "false accepts" in format_table(summarize(rows))

@@ -12,8 +12,9 @@ Sets (each pair matched once per matcher and cached under ``--work``; SIFT at 10
   ``outdoor``, the outdoor pairs themselves; ``rotation``, each polyhaven panorama against a rotated copy with
   another exposure (should pass as a pure rotation or a pose).
 
-Scenes: ``--tours DIR`` (a ``data synth`` dataset, e.g. 1024x512 walk-throughs), else a few small scenes rendered
-into ``--work`` (so the benchmark runs without the shared folder).
+Scenes: ``--tours DIR [DIR ...]`` (``data synth`` datasets, e.g. 1024x512 walk-throughs), else four small scenes
+rendered into ``--work`` (so the benchmark runs without the shared folder). The table gives, per matcher and set,
+the pairs accepted, the rate, and what the solver's own tests accepted before this verifier ("solver only").
 """
 
 from __future__ import annotations
@@ -207,14 +208,17 @@ def _solver_accepts(row: dict) -> bool:
 
 
 def summarize(rows: list[dict]) -> dict:
-    """Per matcher and set: pairs, accepted and ``solver_only`` (accepted by the solver's own tests); per matcher the false-accept and true-accept rates and the
+    """Per matcher and set: pairs, accepted and ``solver_only`` (accepted by the solver's own tests); per matcher
+    the false-accept and true-accept rates and the
     counts of the failure reasons (first word group before the number)."""
     out: dict = {}
     for matcher in dict.fromkeys(r["matcher"] for r in rows):
         mine = [r for r in rows if r["matcher"] == matcher]
-        sets = {s: {"pairs": sum(r["set"] == s for r in mine), "accepted": sum(r["accepted"] for r in mine if r["set"] == s),
-                    "solver_only": sum(_solver_accepts(r) for r in mine if r["set"] == s)}
-                for s in dict.fromkeys(r["set"] for r in mine)}
+        sets = {}
+        for name in dict.fromkeys(r["set"] for r in mine):
+            rows_of = [r for r in mine if r["set"] == name]
+            sets[name] = {"pairs": len(rows_of), "accepted": sum(r["accepted"] for r in rows_of),
+                          "solver_only": sum(_solver_accepts(r) for r in rows_of)}
         neg = [r for r in mine if r["set"] in SHOULD_FAIL]
         pos = [r for r in mine if r["set"] in SHOULD_PASS]
         out[matcher] = {"sets": sets,
@@ -237,8 +241,9 @@ def format_table(summary: dict) -> str:
             should = "fail" if name in SHOULD_FAIL else "pass"
             lines.append(f"{matcher:<8}{name:<18}{should:>8}{c['pairs']:>7}{c['accepted']:>10}"
                          f"{100.0 * c['accepted'] / max(c['pairs'], 1):>7.1f}%{c['solver_only']:>13}")
-        lines.append(f"{matcher:<8}{'false accepts':<18}{'':>8}{s['negatives']:>7}{'':>10}{100 * s['false_accept']:>7.1f}%")
-        lines.append(f"{matcher:<8}{'true accepts':<18}{'':>8}{s['positives']:>7}{'':>10}{100 * s['true_accept']:>7.1f}%")
+        for label, count, rate in (("false accepts", s["negatives"], s["false_accept"]),
+                                   ("true accepts", s["positives"], s["true_accept"])):
+            lines.append(f"{matcher:<8}{label:<18}{'':>8}{count:>7}{'':>10}{100 * rate:>7.1f}%")
         r = s["synth_overlap_right_pose"]
         if r["pairs"]:
             lines.append(f"{matcher:<8}synth-overlap: pose within 10 deg {r['right']}/{r['pairs']}, of those accepted "
