@@ -80,9 +80,9 @@ def _add_weights(p: argparse.ArgumentParser, refine: bool = True) -> None:
 
 
 def _add_aliked(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--projection", choices=("cube", "erp"), default="cube",
-                   help="aliked: detect on six perspective views of 100 degrees (cube) or on the ERP itself "
-                   "(default %(default)s)")
+    p.add_argument("--projection", choices=("erp", "cube"), default="erp",
+                   help="aliked: detect on the ERP itself (padded across the seam) or on six perspective views of "
+                   "100 degrees (cube) (default %(default)s: the better on the empty-home benchmark)")
     p.add_argument("--max-keypoints", type=int, default=4096, metavar="N",
                    help="aliked: keypoints per panorama (default %(default)s)")
     p.add_argument("--device", default="auto", help="edm / aliked: torch device, e.g. cpu or cuda (default: "
@@ -193,8 +193,10 @@ def _cmd_match(args: argparse.Namespace) -> int:
     from .viz import draw_matches, write_rgb
 
     rgb_a, rgb_b = read_rgb(args.a, args.max_size), read_rgb(args.b, args.max_size)
-    matches = load_matcher(args.matcher, **_matcher_options(args, args.matcher)).match(rgb_a, rgb_b)
-    pose, verdict = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, 2.0 * 360.0 / rgb_a.shape[1])
+    matcher = load_matcher(args.matcher, **_matcher_options(args, args.matcher))
+    matches = matcher.match(rgb_a, rgb_b)
+    pose, verdict = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, 2.0 * 360.0 / rgb_a.shape[1],
+                                   dense=getattr(matcher, "dense", False))
     inliers = pose.inliers if verdict.accepted else np.zeros(len(matches), bool)
     write_rgb(args.out, draw_matches(rgb_a, rgb_b, matches, inliers))
     if not args.quiet:

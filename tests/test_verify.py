@@ -74,7 +74,7 @@ def test_geometry_on_a_small_patch_fails_on_coverage():
     ba, bb = _room_pair(400, 0.3, np.random.default_rng(4), cap_deg=12.0)
     _, verdict = verify_matches(ba, bb, None, max_error_deg=0.7)
     assert not verdict.accepted and verdict.reason.startswith("failed: "), verdict.reason
-    _, verdict = verify_matches(ba, bb, None, max_error_deg=0.7, options=VerifyOptions(min_lift=1.0, dense_lift=1.0))
+    _, verdict = verify_matches(ba, bb, None, max_error_deg=0.7, options=VerifyOptions(sparse_lift=1.0))
     assert not verdict.accepted and "of the sphere" in verdict.reason, verdict.reason
 
 
@@ -103,8 +103,10 @@ def _verdict(matcher_name: str, path_a: Path, path_b: Path):
     from edm_sfm.matching import load_matcher
 
     rgb_a, rgb_b = read_rgb(path_a), read_rgb(path_b)
-    matches = load_matcher(matcher_name).match(rgb_a, rgb_b)
-    return verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, 2.0 * 360.0 / rgb_a.shape[1])[1]
+    matcher = load_matcher(matcher_name)
+    matches = matcher.match(rgb_a, rgb_b)
+    return verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, 2.0 * 360.0 / rgb_a.shape[1],
+                          dense=getattr(matcher, "dense", False))[1]
 
 
 @pytest.mark.parametrize("matcher_name", ["sift", "edm"])

@@ -255,7 +255,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("dataset", type=Path, help="a scene folder or a root of scene folders")
     p.add_argument("--matcher", nargs="+", default=["sift"], help="matchers to compare: sift, edm, edm-raw (EDM without "
                    "its photometric match refinement), aliked (ALIKED + LightGlue); options as NAME:KEY=VALUE,... "
-                   "e.g. aliked:projection=erp (default: sift)")
+                   "e.g. aliked:projection=cube (default: sift)")
     p.add_argument("--weights", default=None, help="EDM weights for --matcher edm (safetensors, or a TorchScript release)")
     p.add_argument("--official", default=None, metavar="MODEL_PT", help="also benchmark the authors' TorchScript release")
     p.add_argument("--device", default="auto")

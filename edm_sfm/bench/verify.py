@@ -189,7 +189,7 @@ def run(pairs: list[Pair], matchers: list[str], work: Path, options: VerifyOptio
             item = cached_matches(pair, name, matcher, work)
             max_error_deg = max_error_px * 360.0 / float(item["width"])
             pose, verdict = verify_matches(item["bearings_a"], item["bearings_b"], item["scores"], max_error_deg,
-                                           options=options)
+                                           options=options, dense=getattr(matcher, "dense", False))
             row = {"matcher": name, "set": pair.set, "pair": pair.key, "accepted": verdict.accepted,
                    "status": verdict.status, "reason": verdict.reason, **verdict.stats}
             truth = _true_pose(pair)

@@ -9,13 +9,14 @@ test that fails names the reason:
 1. **support**: the solver found a model with at least ``min_inliers`` inliers;
 2. **chance** (a-contrario): the same RANSAC, run on the same matches with B's ends shuffled (pairing destroyed,
    the distribution of bearings kept), ``null_trials`` times. The inliers the best of those collects is what this
-   threshold and this many matches give by chance; the pose must collect ``min_lift`` times as many. Shuffling
-   makes the false matches independent; a dense matcher's false matches are not (a smooth warp between unrelated
-   rooms is locally coherent) and collect several times the shuffled count, so where chance is large (many
-   matches, as only a dense matcher gives) the factor rises to ``dense_lift``;
+   threshold and this many matches give by chance; the pose of a sparse matcher (SIFT, ALIKED + LightGlue: false
+   matches independent, like shuffled ones) must collect ``sparse_lift`` times as many. A dense matcher's false
+   matches are not independent (a smooth warp between unrelated rooms is locally coherent) and collect several
+   times the shuffled count, so for a dense matcher (``dense=True``: EDM) the factor is ``min_lift``, rising to
+   ``dense_lift`` where chance is large;
 3. **spread**: the inliers cover at least ``min_coverage`` of the sphere in *both* images (equal-area cells of a
-   coarse grid; ``dense_coverage`` where chance is large, as above), so a pose fitted to a patch of coincidental
-   matches (or to a cluster at the epipoles) fails.
+   coarse grid; for a dense matcher rising to ``dense_coverage`` where chance is large, as above), so a pose
+   fitted to a patch of coincidental matches (or to a cluster at the epipoles) fails.
 
 The thresholds were chosen on ``edm-sfm bench verify`` (SIFT and EDM; rendered walk-throughs, Replica and CC0
 panoramas), the same pairs its figures are measured on: there is no held-out set yet.
@@ -39,6 +40,7 @@ class VerifyOptions:
     """Thresholds of :func:`verify_pose` (chosen on ``edm-sfm bench verify``)."""
 
     min_inliers: int = 15
+    sparse_lift: float = 2.0  # inliers / the best inlier count of shuffled matches, for a sparse matcher
     # inliers / the best inlier count of shuffled matches: min_lift where chance is small (few matches: the
     # shuffled null is what false matches give), rising to dense_lift where chance reaches dense_chance (a dense
     # matcher's false matches are correlated, and collect up to ~7x the shuffled count: measured on 131 unrelated
@@ -102,20 +104,25 @@ def _dense_share(chance: int, options: VerifyOptions) -> float:
     return min(1.0, chance / max(options.dense_chance, 1))
 
 
-def required_lift(chance: int, options: VerifyOptions) -> float:
-    """The factor over the chance inliers a pose needs: ``min_lift`` rising linearly to ``dense_lift`` at
-    ``dense_chance`` chance inliers."""
+def required_lift(chance: int, options: VerifyOptions, dense: bool = True) -> float:
+    """The factor over the chance inliers a pose needs: ``sparse_lift`` for a sparse matcher; for a dense one
+    ``min_lift`` rising linearly to ``dense_lift`` at ``dense_chance`` chance inliers."""
+    if not dense:
+        return options.sparse_lift
     return options.min_lift + (options.dense_lift - options.min_lift) * _dense_share(chance, options)
 
 
-def required_coverage(chance: int, options: VerifyOptions) -> float:
-    """The sphere fraction the inliers must cover in each image: ``min_coverage`` rising to ``dense_coverage``."""
-    return options.min_coverage + (options.dense_coverage - options.min_coverage) * _dense_share(chance, options)
+def required_coverage(chance: int, options: VerifyOptions, dense: bool = True) -> float:
+    """The sphere fraction the inliers must cover in each image: ``min_coverage``, for a dense matcher rising to
+    ``dense_coverage``."""
+    share = _dense_share(chance, options) if dense else 0.0
+    return options.min_coverage + (options.dense_coverage - options.min_coverage) * share
 
 
 def verify_pose(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarray, max_error_deg: float,
-                options: VerifyOptions | None = None) -> Verdict:
-    """The verdict on a pose from :func:`relative_pose` of these bearings (N, 3) at this threshold."""
+                options: VerifyOptions | None = None, dense: bool = False) -> Verdict:
+    """The verdict on a pose from :func:`relative_pose` of these bearings (N, 3) at this threshold; ``dense``:
+    the matches come from a dense matcher (correlated false matches, see the module docstring)."""
     options = options or VerifyOptions()
     n, k = len(bearings_a), pose.num_inliers
     stats: dict = {"matches": n, "inliers": k, "inlier_ratio": round(k / max(n, 1), 4), "solver": pose.status}
@@ -132,23 +139,25 @@ def verify_pose(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarr
     ba, bb = np.asarray(bearings_a)[pose.inliers], np.asarray(bearings_b)[pose.inliers]
     coverage = min(sphere_coverage(ba, options.grid_bands), sphere_coverage(bb, options.grid_bands))
     stats["coverage"] = round(coverage, 4)
-    lift = required_lift(chance, options)
+    lift = required_lift(chance, options, dense)
     if k < lift * max(chance, 1):
         return Verdict(False, "failed", f"failed: {k} inliers not above chance ({chance} for shuffled matches, "
                        f"{lift:.1f}x needed)", stats)
-    if coverage < required_coverage(chance, options):
+    if coverage < required_coverage(chance, options, dense):
         return Verdict(False, "failed", f"failed: inliers cover {100 * coverage:.0f} % of the sphere", stats)
     return Verdict(True, pose.status, f"{pose.status}: {k} inliers ({100 * k / max(n, 1):.0f} %, {stats['lift']:.0f}x "
                    f"chance), covering {100 * coverage:.0f} % of the sphere", stats)
 
 
 def verify_matches(bearings_a: np.ndarray, bearings_b: np.ndarray, scores: np.ndarray | None, max_error_deg: float,
-                   min_inliers: int = 15, options: VerifyOptions | None = None) -> tuple[RelativePose, Verdict]:
-    """:func:`relative_pose`, then :func:`verify_pose` on it. ``scores`` (the matcher's, unused by the decision)
-    are summarised in the statistics."""
+                   min_inliers: int = 15, options: VerifyOptions | None = None,
+                   dense: bool = False) -> tuple[RelativePose, Verdict]:
+    """:func:`relative_pose`, then :func:`verify_pose` on it (``dense``: a dense matcher's matches, e.g.
+    ``getattr(matcher, "dense", False)``). ``scores`` (the matcher's, unused by the decision) are summarised in
+    the statistics."""
     options = options or VerifyOptions(min_inliers=min_inliers)
     pose = relative_pose(bearings_a, bearings_b, max_error_deg=max_error_deg, min_inliers=min_inliers)
-    verdict = verify_pose(pose, bearings_a, bearings_b, max_error_deg, options)
+    verdict = verify_pose(pose, bearings_a, bearings_b, max_error_deg, options, dense)
     if scores is not None and len(scores) and pose.num_inliers:
         verdict.stats["median_inlier_score"] = round(float(np.median(np.asarray(scores)[pose.inliers])), 4)
     return pose, verdict

@@ -176,7 +176,7 @@ class FeatureStore:
 
 def _verify_and_store(
     db: ErpDatabase, quantizer: KeypointQuantizer, ids: tuple[int, int], matches: Matches,
-    options: ReconstructOptions, matching_width: int,
+    options: ReconstructOptions, matching_width: int, dense: bool = False,
 ) -> str:
     """Two-view verification (:func:`~edm_sfm.geometry.verify.verify_matches`), quantisation of the inliers,
     and the database write of one pair. Returns the verdict's one-line reason (e.g. "failed: inliers cover ...")."""
@@ -186,7 +186,7 @@ def _verify_and_store(
         return f"failed: {len(matches)} matches, fewer than {options.min_inliers}"
     max_error_deg = options.max_error_px * 360.0 / matching_width
     pose, verdict = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, max_error_deg,
-                                   min_inliers=options.min_inliers)
+                                   min_inliers=options.min_inliers, dense=dense)
     status = verdict.status
     if status == "failed":
         index_matches = np.zeros((0, 2), np.uint32)
@@ -245,7 +245,8 @@ def match_into_database(
                 rgb_a, rgb_b = cache.get(infos[i]), cache.get(infos[j])
                 matches = match_pair(matcher, rgb_a, rgb_b, infos[i], infos[j], masks)
                 width = rgb_a.shape[1]
-            reason = _verify_and_store(db, quantizer, (ids[i], ids[j]), matches, options, width)
+            reason = _verify_and_store(db, quantizer, (ids[i], ids[j]), matches, options, width,
+                                       dense=getattr(matcher, "dense", False))
             if reason.startswith("failed"):
                 reasons[failure_kind(reason)] += 1
         counts = {"selected": len(pairs), "matched": len(todo), **_database_pair_statistics(db),
