@@ -14,7 +14,6 @@ from edm_sfm.data.generate import SynthConfig, render_scene
 from edm_sfm.images import ImageInfo, read_rgb, scan_folder
 from edm_sfm.masking import MIN_IMAGES, detect_camera_fixed
 from edm_sfm.matching import load_matcher
-from edm_sfm.matching.base import Features, Matches
 from edm_sfm.sfm.pipeline import FeatureStore, ReconstructOptions, _ImageCache, _masks, match_pair
 
 POLYHAVEN = Path("/work/shared/data/polyhaven_indoor")  # 14 CC0 real indoor panoramas, 1024x512
@@ -84,28 +83,6 @@ def test_real_panoramas_with_and_without_a_tripod():
     assert masked[tripod].mean() >= 0.9 and masked[~tripod].mean() < 0.02
 
 
-class _SiftFeatures:
-    """SIFT as a FeatureMatcher (features once, mutual nearest neighbours per pair), for FeatureStore."""
-
-    name = feature_key = "sift-test"
-
-    def __init__(self):
-        self.sift = load_matcher("sift")
-
-    def features(self, rgb):
-        points, descriptors = self.sift.features(rgb)
-        return Features(points, descriptors, np.ones(len(points), np.float32), (rgb.shape[1], rgb.shape[0]))
-
-    def match_features(self, a, b):
-        matcher = cv2.BFMatcher(cv2.NORM_L2, crossCheck=True)
-        pairs = matcher.match(a.descriptors, b.descriptors) if len(a) and len(b) else []
-        idx = np.array([(m.queryIdx, m.trainIdx) for m in pairs], int).reshape(-1, 2)
-        return Matches.from_points(a.points[idx[:, 0]], b.points[idx[:, 1]], a.size, b.size)
-
-    def match(self, rgb_a, rgb_b):
-        return self.match_features(self.features(rgb_a), self.features(rgb_b))
-
-
 def test_masked_keypoints_produce_no_matches(synthetic_capture, tmp_path):
     rgbs, _ = with_tripod(synthetic_capture, detail=True)
     infos = []
@@ -123,7 +100,7 @@ def test_masked_keypoints_produce_no_matches(synthetic_capture, tmp_path):
     sift = load_matcher("sift")
     assert on_mask(match_pair(sift, rgbs[0], rgbs[1], infos[0], infos[1], masks={})) > 20  # the tripod matches
     assert on_mask(match_pair(sift, rgbs[0], rgbs[1], infos[0], infos[1], masks)) == 0
-    store = FeatureStore(_SiftFeatures(), tmp_path / "features", _ImageCache(None), masks)
+    store = FeatureStore(sift, tmp_path / "features", _ImageCache(None), masks)  # SIFT is a FeatureMatcher
     features = store.get(infos[0])
     assert len(features) > 100 and masks[infos[0].name][features.points[:, 1].astype(int),
                                                         features.points[:, 0].astype(int)].all()
