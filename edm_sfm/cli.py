@@ -117,7 +117,7 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     report = reconstruct(args.images, args.out, options, progress=not args.quiet)
     if not report["registered"]:
         pairs = report["pairs"]
-        print(f"edm-sfm: no model: {report['no_model_reason']} ({pairs['ok'] + pairs['pure_rotation']} of "
+        print(f"edm-sfm: no model: {report.get('no_model_reason', 'no panorama registered')} ({pairs['ok'] + pairs['pure_rotation']} of "
               f"{pairs['selected']} pairs verified; see {args.out}/report.json)", file=sys.stderr)
         return 1
     if not args.quiet:

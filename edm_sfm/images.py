@@ -30,6 +30,8 @@ class ImageInfo:
 
 def _decode(path: Path) -> np.ndarray:
     """Decode any image file as stored (gray, RGB(A), 8 or 16 bit) or raise InputError."""
+    if not path.is_file():
+        raise InputError(f"{path}: no such image file")
     data = np.fromfile(path, dtype=np.uint8)
     if data.size == 0:
         raise InputError(f"{path}: empty file, not an image")

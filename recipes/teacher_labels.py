@@ -2,9 +2,11 @@
 
     python recipes/teacher_labels.py IMAGES OUT.npz [--pairs sequential --window 3] [--min-inliers 50]
 
-ALIKED + LightGlue (``--matcher aliked``: networks trained on real photographs) matches every selected pair;
-the spherical two-view solver keeps the inliers of the relative pose; pairs with at least ``--min-inliers``
-are written to one ``.npz``: for pair k, ``pair_k_names`` (the two file names), ``pair_k_points`` (M, 4:
+ALIKED + LightGlue (``--matcher aliked``: networks trained on real photographs) matches every selected pair,
+camera-fixed content (a tripod) masked as ``reconstruct`` masks it; the pair verifier
+(:func:`edm_sfm.geometry.verify.verify_matches`: the chance test and the spread over the sphere) keeps the
+inliers of verified relative poses with a baseline; pairs with at least ``--min-inliers`` are written to one
+``.npz``: for pair k, ``pair_k_names`` (the two file names), ``pair_k_points`` (M, 4:
 u_a, v_a, u_b, v_b full-resolution ERP pixels), ``pair_k_rotation`` / ``pair_k_translation`` (cam_b_from_cam_a,
 unit translation) and ``pair_k_scores``. Such sparse, verified correspondences are what a matcher like EDM can
 be fine-tuned on where a capture has no depth or poses (real-appearance supervision).
@@ -19,9 +21,10 @@ import numpy as np
 from tqdm import tqdm
 
 from edm_sfm.fileio import atomic_path
-from edm_sfm.geometry import relative_pose
-from edm_sfm.images import read_rgb, scan_folder
+from edm_sfm.geometry.verify import verify_matches
+from edm_sfm.images import scan_folder
 from edm_sfm.matching import load_matcher, select_pairs
+from edm_sfm.sfm.pipeline import FeatureStore, ReconstructOptions, _ImageCache, _masks
 
 
 def main() -> None:
@@ -37,15 +40,17 @@ def main() -> None:
 
     infos = scan_folder(args.images)
     matcher = load_matcher("aliked")
-    features = {info.name: matcher.features(read_rgb(info.path, args.max_size)) for info in tqdm(infos, desc="features")}
+    masks = _masks(infos, ReconstructOptions(matcher="aliked", max_size=args.max_size))
+    store = FeatureStore(matcher, args.out.parent / f".{args.out.stem}-features", _ImageCache(args.max_size), masks)
+    for info in tqdm(infos, desc="features"):
+        store.get(info)
     labels: dict[str, np.ndarray] = {}
     kept = 0
     for i, j in tqdm(select_pairs(len(infos), args.pairs, args.window), desc="pairs"):
         a, b = infos[i], infos[j]
-        matches = matcher.match_features(features[a.name], features[b.name])
-        matches = matches.rescaled(a.width / features[a.name].size[0], b.width / features[b.name].size[0])
-        pose = relative_pose(matches.bearings_a, matches.bearings_b, max_error_deg=args.max_error)
-        if pose.status != "ok" or pose.num_inliers < args.min_inliers:
+        matches = store.match(a, b)
+        pose, verdict = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, args.max_error)
+        if verdict.status != "ok" or pose.num_inliers < args.min_inliers:
             continue
         inliers = matches.select(pose.inliers)
         labels[f"pair_{kept}_names"] = np.array([a.name, b.name])

@@ -24,7 +24,7 @@ def edm_sfm(*args, check_rc=None):
 @pytest.fixture(scope="module")
 def reconstruction(sample, tmp_path_factory):
     out = tmp_path_factory.mktemp("rec")
-    edm_sfm("reconstruct", sample["out_dir"] / "images", out, "-q", check_rc=0)
+    edm_sfm("reconstruct", sample["out_dir"] / "images", out, "--matcher", "sift", "-q", check_rc=0)
     return out
 
 
@@ -50,7 +50,7 @@ def test_outputs_open_in_colmap_and_open3d(reconstruction):
 
 
 def test_rerun_resumes_without_matching_again(sample, reconstruction):
-    edm_sfm("reconstruct", sample["out_dir"] / "images", reconstruction, "-q", check_rc=0)
+    edm_sfm("reconstruct", sample["out_dir"] / "images", reconstruction, "--matcher", "sift", "-q", check_rc=0)
     report = json.loads((reconstruction / "report.json").read_text())
     assert report["pairs"]["matched"] == 0 and report["pairs"]["selected"] == 45
     assert report["pairs"]["ok"] == 45 and report["pairs"]["median_inliers"] > 100
@@ -62,7 +62,7 @@ def test_other_mappers_on_the_same_database(sample, reconstruction, tmp_path, ma
     out = tmp_path / mapper
     out.mkdir()
     (out / "database.db").write_bytes((reconstruction / "database.db").read_bytes())
-    edm_sfm("reconstruct", sample["out_dir"] / "images", out, "--mapper", mapper, "-q", check_rc=0)
+    edm_sfm("reconstruct", sample["out_dir"] / "images", out, "--matcher", "sift", "--mapper", mapper, "-q", check_rc=0)
     metrics = evaluate_poses(estimated_poses(out / "sparse" / "0"), sample["poses"])
     assert all(v is not None for v in metrics["per_image"].values())
     assert metrics["median_position_error"] < 0.02 * sample["scene_extent"]
@@ -83,7 +83,7 @@ def test_help_teaches():
 
 
 def test_bad_option_exits_2_before_work(sample, tmp_path):
-    result = edm_sfm("reconstruct", sample["out_dir"] / "images", tmp_path / "out", "--mapper", "gtsam",
+    result = edm_sfm("reconstruct", sample["out_dir"] / "images", tmp_path / "out", "--matcher", "sift", "--mapper", "gtsam",
                      "--scale-from", "camera-height=tall", check_rc=2)
     assert result.stderr.startswith("edm-sfm: error: ") and "Traceback" not in result.stderr
     assert not (tmp_path / "out").exists()

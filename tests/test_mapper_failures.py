@@ -66,7 +66,7 @@ def test_reconstruct_reports_why_and_the_cli_says_it(tmp_path, capsys):
     for k in range(2):  # smooth random blobs: SIFT finds features but the two images have nothing in common
         noise = cv2.GaussianBlur(rng.uniform(0, 255, (128, 256, 3)).astype(np.float32), (0, 0), 2.0)
         cv2.imwrite(str(images / f"{k}.png"), np.clip((noise - 128) * 4 + 128, 0, 255).astype(np.uint8))
-    code = main(["reconstruct", str(images), str(tmp_path / "out"), "-q"])
+    code = main(["reconstruct", str(images), str(tmp_path / "out"), "--matcher", "sift", "-q"])
     err = capsys.readouterr().err
     assert code == 1
     assert "no model" in err and "Traceback" not in err

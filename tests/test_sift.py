@@ -46,7 +46,7 @@ def test_match_into_database_extracts_each_image_once_and_reuses_them_from_disk(
     assert isinstance(SiftMatcher(), FeatureMatcher)
     calls = _counting_matcher(monkeypatch)
     infos = scan_folder(four)
-    counts = match_into_database(infos, tmp_path / "database.db", ReconstructOptions(), progress=False)
+    counts = match_into_database(infos, tmp_path / "database.db", ReconstructOptions(matcher="sift"), progress=False)
     assert counts["matched"] == 6 and len(calls) == 4 and counts["features_extracted"] == 4
     assert counts["ok"] + counts["pure_rotation"] >= 3  # neighbouring views of one room verify
     assert len(list((tmp_path / "features").glob("sift-*/*.npz"))) == 4
@@ -54,7 +54,7 @@ def test_match_into_database_extracts_each_image_once_and_reuses_them_from_disk(
         first = {pair: len(db.read_matches(*pair)) for pair in db.pairs()}
 
     (tmp_path / "database.db").unlink()  # all pairs again, features from disk
-    again = match_into_database(infos, tmp_path / "database.db", ReconstructOptions(), progress=False)
+    again = match_into_database(infos, tmp_path / "database.db", ReconstructOptions(matcher="sift"), progress=False)
     assert again["matched"] == 6 and again["features_extracted"] == 0 and len(calls) == 4
     with ErpDatabase(tmp_path / "database.db") as db:
         assert {pair: len(db.read_matches(*pair)) for pair in db.pairs()} == first
@@ -68,6 +68,35 @@ def test_features_of_other_options_are_not_reused(four, tmp_path):
     other = FeatureStore(SiftMatcher(contrast_threshold=0.04), tmp_path, _ImageCache(None), {})
     other.get(info)
     assert other.extracted == 1 and len(list(tmp_path.glob("*/*.npz"))) == 2
+
+
+def test_cached_features_follow_the_image_the_mask_and_the_matching_width(four, tmp_path):
+    """A re-run never serves stale features: a changed image file is extracted again, a matching width of its own
+    has its own cache, and a mask (added or lifted) applies to the cached features without re-extraction."""
+    import os
+
+    from edm_sfm.images import nadir_mask
+    from edm_sfm.sfm.pipeline import FeatureStore, _ImageCache
+
+    folder = tmp_path / "images"
+    shutil.copytree(four, folder)
+    info = scan_folder(folder)[0]
+    matcher = SiftMatcher()
+    full = FeatureStore(matcher, tmp_path / "features", _ImageCache(None), {}).get(info)
+    mask = {info.name: nadir_mask(info.width, info.height, 90.0)}  # the whole lower half ignored
+    masked_store = FeatureStore(matcher, tmp_path / "features", _ImageCache(None), mask)
+    masked = masked_store.get(info)
+    assert masked_store.extracted == 0 and 0 < len(masked) < len(full) and masked.points[:, 1].max() < info.height / 2
+    lifted = FeatureStore(matcher, tmp_path / "features", _ImageCache(None), {})
+    assert len(lifted.get(info)) == len(full) and lifted.extracted == 0
+    smaller = FeatureStore(matcher, tmp_path / "features", _ImageCache(256), {})
+    assert smaller.get(info).size == (256, 128) and smaller.extracted == 1
+    image = cv2.imread(str(info.path))
+    cv2.imwrite(str(info.path), np.ascontiguousarray(image[:, ::-1]))  # same name, new content
+    os.utime(info.path, ns=(info.path.stat().st_atime_ns, info.path.stat().st_mtime_ns + 10**9))
+    changed = FeatureStore(matcher, tmp_path / "features", _ImageCache(None), {})
+    changed.get(info)
+    assert changed.extracted == 1
 
 
 def test_match_equals_match_features_of_features(four):

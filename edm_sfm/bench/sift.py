@@ -92,7 +92,8 @@ def run_ours(infos: list[ImageInfo], out: Path, max_size: int | None, matcher_op
     """Our features (timed), then matching + spherical verification into ``out/database.db`` (timed)."""
     from edm_sfm.sfm.pipeline import FeatureStore, ReconstructOptions, _ImageCache, match_into_database
 
-    options = ReconstructOptions(matcher="sift", max_size=max_size, matcher_options=matcher_options)
+    # no camera-fixed mask on either side: COLMAP's pipeline has none, and the features below are unmasked
+    options = ReconstructOptions(matcher="sift", max_size=max_size, matcher_options=matcher_options, auto_mask=False)
     matcher = load_matcher("sift", **matcher_options)
     start = time.perf_counter()
     store = FeatureStore(matcher, out / "features", _ImageCache(max_size, capacity=2), {})
@@ -235,7 +236,8 @@ def make_rotated_copies(source: Path, out: Path, width: int = 1024, seed: int = 
             names.append(name)
             poses.append((r, -r @ centre))
         pairs.append(f"{stem}.png {stem}_turned.png 1.0000\n")
-    _write_gt_model(out / "sparse", names, poses, width, width // 2, out / ".staging")
+    height, width = rgb.shape[:2]  # read_rgb never upscales: the images' own size
+    _write_gt_model(out / "sparse", names, poses, width, height, out / ".staging")
     (out / "pairs.txt").write_text("".join(pairs))
     return out
 

@@ -225,25 +225,30 @@ def parse_matcher_spec(spec: str) -> tuple[str, dict]:
 
 def build_matchers(names: Sequence[str], weights: str | None, official: str | None, device: str) -> dict:
     """Matchers by spec (``NAME`` or ``NAME:KEY=VALUE,...``, see :func:`parse_matcher_spec`)."""
-    from ..matching import load_matcher
-
     matchers = {}
     for spec in names:
         name, options = parse_matcher_spec(spec)
-        if name in ("edm", "edm-raw"):  # edm-raw: without the photometric refinement of the matches
-            from ..matching.edm import load_edm_matcher
-
-            options = {"device": device, **({"refine": 0} if name == "edm-raw" else {}), **options}
-            matchers[spec] = load_edm_matcher(weights, **options)
-        elif name == "aliked":
-            matchers[spec] = load_matcher(name, **{"device": device, **options})
-        else:
-            matchers[spec] = load_matcher(name, **options)
+        try:
+            matchers[spec] = _build_one(name, options, weights, device)
+        except TypeError as error:  # an option the matcher does not take
+            raise InputError(f"--matcher {spec}: {error}") from None
     if official:
         from ..matching.official import OfficialEdmMatcher
 
         matchers["edm-official"] = OfficialEdmMatcher(official, device=device)
     return matchers
+
+
+def _build_one(name: str, options: dict, weights: str | None, device: str):
+    from ..matching import load_matcher
+
+    if name in ("edm", "edm-raw"):  # edm-raw: without the photometric refinement of the matches
+        from ..matching.edm import load_edm_matcher
+
+        return load_edm_matcher(weights, **{"device": device, **({"refine": 0} if name == "edm-raw" else {}), **options})
+    if name == "aliked":
+        return load_matcher(name, **{"device": device, **options})
+    return load_matcher(name, **options)
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

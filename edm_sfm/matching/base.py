@@ -71,32 +71,35 @@ class Matcher(Protocol):
 @dataclass
 class Features:
     """Local features of one panorama: ``points`` (N,2) ERP pixels of an image of ``size`` (width, height),
-    ``descriptors`` (N,D) float32, ``scores`` (N,) detection scores."""
+    ``descriptors`` (N,D) float32, ``scores`` (N,) detection scores; ``source``: what they were extracted from
+    (a cache's validity tag, e.g. the file's size and time)."""
 
     points: np.ndarray
     descriptors: np.ndarray
     scores: np.ndarray
     size: tuple[int, int]
+    source: str = ""
 
     def __len__(self) -> int:
         return len(self.points)
 
     def select(self, keep: np.ndarray) -> "Features":
         """The subset given by a boolean mask or index array."""
-        return Features(self.points[keep], self.descriptors[keep], self.scores[keep], self.size)
+        return Features(self.points[keep], self.descriptors[keep], self.scores[keep], self.size, self.source)
 
     def save(self, path: str | Path) -> None:
         """Write as ``.npz`` atomically (an interrupted run never leaves half a file)."""
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as f:
                 np.savez(f, points=self.points, descriptors=self.descriptors, scores=self.scores,
-                         size=np.asarray(self.size))
+                         size=np.asarray(self.size), source=np.asarray(self.source))
 
     @classmethod
     def load(cls, path: str | Path) -> "Features":
         with np.load(path) as data:
             width, height = (int(v) for v in data["size"])
-            return cls(data["points"], data["descriptors"], data["scores"], (width, height))
+            source = str(data["source"]) if "source" in data else ""
+            return cls(data["points"], data["descriptors"], data["scores"], (width, height), source)
 
 
 @runtime_checkable

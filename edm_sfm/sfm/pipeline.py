@@ -38,7 +38,7 @@ POSE_GRAPH_LOSSES = ("huber", "gnc")  # of the gtsam mapper (edm_sfm.sfm.transla
 class ReconstructOptions:
     """Everything ``reconstruct`` can be told; the CLI flags map one to one."""
 
-    matcher: str = "sift"
+    matcher: str = "aliked"  # the best on the empty-home benchmark and on the held-out real tour (README)
     mapper: str = "gtsam"
     max_size: int | None = None  # matching width in pixels; None = full resolution
     mask_dir: Path | None = None
@@ -140,30 +140,45 @@ def match_pair(
 
 
 class FeatureStore:
-    """Features of each panorama computed once, masked, and kept on disk beside the database.
+    """Features of each panorama computed once, kept on disk beside the database, and masked when used.
 
-    ``OUT/features/<feature_key>/<image>.npz``: a re-run (or a run with other pairs) reads them back instead
-    of extracting again. Masked keypoints are dropped before they are saved, so they take no match.
+    ``OUT/features/<feature_key>-w<matching width>/<image>.npz`` holds the unmasked features and the image file's
+    size and modification time: a re-run (or a run with other pairs) reads them back instead of extracting again,
+    unless the image changed; a changed mask or matching width never reuses stale work. Masked keypoints are
+    dropped before matching, so they take no match.
     """
 
     def __init__(self, matcher: FeatureMatcher, folder: Path, cache: _ImageCache, masks: dict[str, np.ndarray]):
         self.matcher, self.cache, self.masks = matcher, cache, masks
-        self.folder = folder / "".join(c if c.isalnum() or c in "-_.=" else "_" for c in matcher.feature_key)
+        key = f"{matcher.feature_key}-w{cache.max_width or 'full'}"
+        self.folder = folder / "".join(c if c.isalnum() or c in "-_.=" else "_" for c in key)
         self._items: dict[str, Features] = {}
         self.extracted = 0  # this run's extractions (the rest came from disk)
 
+    @staticmethod
+    def _source(info: ImageInfo) -> str:
+        stat = info.path.stat()
+        return f"{stat.st_size}:{stat.st_mtime_ns}"
+
+    def _unmasked(self, info: ImageInfo) -> Features:
+        path, source = self.folder / f"{info.name}.npz", self._source(info)
+        if path.is_file():
+            features = Features.load(path)
+            if features.source == source:
+                return features
+        features = self.matcher.features(self.cache.get(info))
+        features.source = source
+        features.save(path)
+        self.extracted += 1
+        return features
+
     def get(self, info: ImageInfo) -> Features:
+        """The features of one panorama without those on masked pixels."""
         if info.name not in self._items:
-            path = self.folder / f"{info.name}.npz"
-            if path.is_file():
-                features = Features.load(path)
-            else:
-                features = self.matcher.features(self.cache.get(info))
-                if info.name in self.masks:
-                    scale = info.width / features.size[0]
-                    features = features.select(mask_lookup(self.masks[info.name], features.points * scale))
-                features.save(path)
-                self.extracted += 1
+            features = self._unmasked(info)
+            if info.name in self.masks:
+                scale = info.width / features.size[0]
+                features = features.select(mask_lookup(self.masks[info.name], features.points * scale))
             self._items[info.name] = features
         return self._items[info.name]
 

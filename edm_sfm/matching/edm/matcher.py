@@ -23,9 +23,16 @@ REFINE_WIDTH = 640  # the width the photometric refinement of matches works at
 
 
 def resolve_device(device: str | None) -> torch.device:
+    """``"auto"`` (or None): cuda when there is one, else the CPU; otherwise the named device, checked."""
     if device in (None, "auto"):
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+    try:
+        resolved = torch.device(device)
+    except (RuntimeError, TypeError) as error:
+        raise InputError(f"--device {device!r}: not a torch device (e.g. auto, cpu, cuda, cuda:1)") from error
+    if resolved.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(f"--device {device}: this machine has no CUDA GPU (use cpu or auto)")
+    return resolved
 
 
 def prepare_images(rgbs: Sequence[np.ndarray], size: tuple[int, int], device: torch.device) -> torch.Tensor:
