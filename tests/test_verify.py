@@ -101,12 +101,13 @@ def scenes(tmp_path_factory):
 def _verdict(matcher_name: str, path_a: Path, path_b: Path):
     from edm_sfm.images import read_rgb
     from edm_sfm.matching import load_matcher
+    from edm_sfm.matching.base import is_dense
 
     rgb_a, rgb_b = read_rgb(path_a), read_rgb(path_b)
     matcher = load_matcher(matcher_name)
     matches = matcher.match(rgb_a, rgb_b)
     return verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, 2.0 * 360.0 / rgb_a.shape[1],
-                          dense=getattr(matcher, "dense", False))[1]
+                          dense=is_dense(matcher))[1]
 
 
 @pytest.mark.parametrize("matcher_name", ["sift", "edm"])

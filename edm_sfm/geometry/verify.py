@@ -12,7 +12,7 @@ test that fails names the reason:
    threshold and this many matches give by chance; the pose of a sparse matcher (SIFT, ALIKED + LightGlue: false
    matches independent, like shuffled ones) must collect ``sparse_lift`` times as many. A dense matcher's false
    matches are not independent (a smooth warp between unrelated rooms is locally coherent) and collect several
-   times the shuffled count, so for a dense matcher (``dense=True``: EDM) the factor is ``min_lift``, rising to
+   times the shuffled count, so for a dense matcher (``dense=True``: EDM, see ``matching.base.is_dense``) the factor is ``min_lift``, rising to
    ``dense_lift`` where chance is large;
 3. **spread**: the inliers cover at least ``min_coverage`` of the sphere in *both* images (equal-area cells of a
    coarse grid; for a dense matcher rising to ``dense_coverage`` where chance is large, as above), so a pose
@@ -153,7 +153,7 @@ def verify_matches(bearings_a: np.ndarray, bearings_b: np.ndarray, scores: np.nd
                    min_inliers: int = 15, options: VerifyOptions | None = None,
                    dense: bool = False) -> tuple[RelativePose, Verdict]:
     """:func:`relative_pose`, then :func:`verify_pose` on it (``dense``: a dense matcher's matches, e.g.
-    ``getattr(matcher, "dense", False)``). ``scores`` (the matcher's, unused by the decision) are summarised in
+    ``edm_sfm.matching.base.is_dense(matcher)``). ``scores`` (the matcher's, unused by the decision) are summarised in
     the statistics."""
     options = options or VerifyOptions(min_inliers=min_inliers)
     pose = relative_pose(bearings_a, bearings_b, max_error_deg=max_error_deg, min_inliers=min_inliers)

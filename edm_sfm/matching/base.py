@@ -68,6 +68,12 @@ class Matcher(Protocol):
     def match(self, rgb_a: np.ndarray, rgb_b: np.ndarray) -> Matches: ...
 
 
+def is_dense(matcher: object) -> bool:
+    """Whether a matcher's matches are sampled from a dense warp (its ``dense_matches`` attribute: EDM), so its
+    false matches are locally coherent, not independent (:mod:`edm_sfm.geometry.verify` asks more of them)."""
+    return bool(getattr(matcher, "dense_matches", False))
+
+
 @dataclass
 class Features:
     """Local features of one panorama: ``points`` (N,2) ERP pixels of an image of ``size`` (width, height),

@@ -26,7 +26,7 @@ from ..geometry.verify import failure_kind, verify_matches
 from ..images import ImageInfo, load_mask, mask_lookup, nadir_mask, read_rgb, scan_folder
 from ..masking import CameraFixedMask, detect_camera_fixed
 from ..matching import load_matcher, select_pairs
-from ..matching.base import FeatureMatcher, Features, Matcher, Matches
+from ..matching.base import FeatureMatcher, Features, Matcher, Matches, is_dense
 
 log = logging.getLogger(__name__)
 
@@ -261,7 +261,7 @@ def match_into_database(
                 matches = match_pair(matcher, rgb_a, rgb_b, infos[i], infos[j], masks)
                 width = rgb_a.shape[1]
             reason = _verify_and_store(db, quantizer, (ids[i], ids[j]), matches, options, width,
-                                       dense=getattr(matcher, "dense", False))
+                                       dense=is_dense(matcher))
             if reason.startswith("failed"):
                 reasons[failure_kind(reason)] += 1
         counts = {"selected": len(pairs), "matched": len(todo), **_database_pair_statistics(db),

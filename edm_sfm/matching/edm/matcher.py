@@ -76,7 +76,7 @@ class WarpMatcher:
     a textureless pair keeps the network's matches)."""
 
     name = "warp"
-    dense = True  # matches sampled from a dense warp: false ones are locally coherent (geometry.verify)
+    dense_matches = True  # sampled from a dense warp: false matches are locally coherent (see is_dense)
 
     def __init__(self, device: str | None = "auto", size: tuple[int, int] = (640, 320), sample: str = "paper",
                  threshold: float = 0.8, num_matches: int | None = 5000, dense_step: int = 4, seed: int = 0,
