@@ -34,6 +34,7 @@ from scipy import ndimage
 
 from .errors import InputError
 from .images import ImageInfo, _decode, to_rgb8
+from .sphere import row_solid_angles
 
 WIDTH, HEIGHT = 256, 128  # the detection grid
 MIN_IMAGES = 4
@@ -98,7 +99,7 @@ class CameraFixedMask:
 def sphere_fraction(mask: np.ndarray) -> float:
     """Fraction of the sphere's solid angle covered by a bool ERP mask."""
     height = mask.shape[0]
-    weight = np.cos((np.arange(height) + 0.5) / height * math.pi - math.pi / 2)
+    weight = row_solid_angles(height)
     return float((mask.mean(axis=1) * weight).sum() / weight.sum())
 
 
@@ -237,7 +238,7 @@ def _clean(seeds: np.ndarray, identical: np.ndarray, close_radius: int = 2) -> n
     regions, n = _label_wrapped(~closed, connectivity=4)
     if n > 1:  # the largest region is the scene; the rest are enclosed
         height = closed.shape[0]
-        weight = np.cos((np.arange(height) + 0.5) / height * math.pi - math.pi / 2)
+        weight = row_solid_angles(height)
         area = ndimage.sum(np.broadcast_to(weight[:, None], closed.shape), regions, index=np.arange(1, n + 1))
         closed |= (regions > 0) & (regions != 1 + int(np.argmax(area)))
     # a gradient reaches a pixel beyond its edge on either side: take the outer one back

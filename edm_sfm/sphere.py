@@ -172,6 +172,18 @@ def roll_azimuth(image: np.ndarray, shift_columns: int) -> tuple[np.ndarray, np.
     return rolled, rotation_about_y(2.0 * math.pi * shift / width)
 
 
+def seam_padded(image: np.ndarray, pad: int) -> np.ndarray:
+    """The ERP image with ``pad`` columns of the other side added at both ends (circular across the seam), so a
+    detector sees the true neighbourhood of pixels near longitude ±180°; column c of the input is c + pad."""
+    pad = min(int(pad), image.shape[1])
+    return np.concatenate([image[:, image.shape[1] - pad:], image, image[:, :pad]], axis=1)
+
+
+def row_solid_angles(height: int) -> np.ndarray:
+    """Relative solid angle of each row of an ERP image (cos of its latitude): weights for sphere areas."""
+    return np.cos((np.arange(height) + 0.5) / height * math.pi - math.pi / 2)
+
+
 class ErpSampler:
     """Repeated bilinear (or other) sampling of one ERP image at pixel coordinates (centres at +0.5): the
     image is padded once, u wraps around the seam and v is clamped at the poles."""

@@ -22,6 +22,7 @@ import numpy as np
 from edm_sfm.data.camera_fixed import composite_tripod, tripod_alpha
 from edm_sfm.images import read_rgb, scan_folder
 from edm_sfm.masking import detect_camera_fixed, sphere_fraction
+from edm_sfm.sphere import row_solid_angles
 
 
 def measure(folder: Path, tripod: bool, seed: int, save: Path | None, detail: bool = False) -> dict:
@@ -42,7 +43,7 @@ def measure(folder: Path, tripod: bool, seed: int, save: Path | None, detail: bo
     seconds = time.perf_counter() - start
     keep = result.keep(width, height)
     masked = np.zeros((height, width), bool) if keep is None else ~keep
-    weight = np.cos((np.arange(height) + 0.5) / height * np.pi - np.pi / 2)[:, None] * np.ones((1, width))
+    weight = row_solid_angles(height)[:, None] * np.ones((1, width))
     out = {
         "capture": str(folder), "images": len(rgbs), "tripod": tripod, "reason": result.reason,
         "false_px": float(masked[~truth].mean()),

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from ..errors import InputError
+from ..sphere import seam_padded
 from .base import Features, Matches
 
 _CHUNK = 2048  # rows of the similarity matrix at a time (memory stays ~ _CHUNK x N floats)
@@ -63,7 +64,7 @@ class SiftMatcher:
         height, width = rgb.shape[:2]
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
         pad = min(self.seam_padding, width)
-        padded = np.concatenate([gray[:, width - pad:], gray, gray[:, :pad]], axis=1)
+        padded = seam_padded(gray, pad)
         # The cap applies to the padded image and counts orientations: ask for more, cut after dropping duplicates.
         sift = self._detector(int(np.ceil(2 * self.max_features * padded.shape[1] / width)))
         keypoints = sift.detect(padded, None)

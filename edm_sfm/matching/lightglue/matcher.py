@@ -14,11 +14,12 @@ import numpy as np
 import torch
 
 from ...errors import InputError
+from ...sphere import seam_padded
 from ..base import Features, Matches
 from ..edm.matcher import resolve_device
 from .aliked import CONFIGS, Aliked
 from .glue import LightGlue
-from .views import PROJECTIONS, cube_views, seam_padded
+from .views import PROJECTIONS, cube_views
 
 SEAM_PAD = 32  # ERP columns repeated at each end for detection across the seam
 

@@ -3,7 +3,7 @@
 ``cube``: six pinhole views along the cube axes with a field of view wider than 90° (so every keypoint's
 neighbourhood lies inside its view), each owning the directions nearest its axis, so that every direction
 of the sphere is detected in exactly one view (no duplicates to remove). ``erp``: the panorama itself,
-padded circularly across the seam. Both give keypoints as ERP pixels (DESIGN.md §2).
+padded circularly across the seam (:func:`edm_sfm.sphere.seam_padded`). Both give keypoints as ERP pixels (DESIGN.md §2).
 """
 
 from __future__ import annotations
@@ -50,8 +50,3 @@ def cube_views(rgb: np.ndarray, fov_deg: float = 100.0, scale: float = 1.0) -> l
         nearest = np.argmax((rays @ rotation.T) @ axes.T, axis=-1)
         views.append(View(image, rotation, K, nearest == index))
     return views
-
-
-def seam_padded(rgb: np.ndarray, pad: int) -> np.ndarray:
-    """The ERP with ``pad`` columns of the other side added at both ends (circular across the seam)."""
-    return np.concatenate([rgb[:, -pad:], rgb, rgb[:, :pad]], axis=1)
