@@ -31,9 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .two_view import pose_error_deg
 from ..errors import InputError
+from ..fileio import atomic_path
 from ..geometry.verify import VerifyOptions, failure_kind, verify_matches
+from .two_view import pose_error_deg
 
 SIFT_WIDTH = 1024
 SHOULD_FAIL = ("synth-apart", "replica-apart", "polyhaven-apart", "outdoor-apart")
@@ -157,10 +158,9 @@ def cached_matches(pair: Pair, matcher_name: str, matcher, work: Path) -> dict:
     m = matcher.match(rgb_a, rgb_b)
     item = {"bearings_a": m.bearings_a, "bearings_b": m.bearings_b, "scores": m.scores,
             "width": np.array(rgb_a.shape[1])}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **item)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **item)
     return item
 
 
