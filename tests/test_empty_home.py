@@ -49,6 +49,28 @@ def test_shipped_textures_load_from_the_package() -> None:
         cc0.load("zind_floor")
 
 
+@pytest.mark.parametrize("name", sorted(cc0.GRIDS))
+def test_floor_photos_do_not_repeat_pixel_for_pixel(name: str) -> None:
+    """A floor photo laid out by cc0.aperiodic: the floor one photo period away differs from it nearly as much as
+    another tile does (a tiled photo: not at all), and on a tile grid every tile is a whole tile of the
+    photo, not a cut through one."""
+    photo = cc0.load(name).astype(int)
+    floor = cc0.aperiodic(cc0.load(name), cc0.GRIDS[name], np.random.default_rng(3), repeats=2).astype(int)
+    assert floor.shape == (1024, 1024, 3)
+    rows, cols = cc0.GRIDS[name]
+    for axis, cells in ((0, rows), (1, cols)):
+        period = np.abs(floor - np.roll(floor, 512, axis=axis)).mean()
+        other_tile = np.abs(floor - np.roll(floor, round(512 / cells) if cells > 1 else 301, axis=axis)).mean()
+        assert period > 0.5 * other_tile, f"{name}: the floor repeats along axis {axis}"
+    if rows and cols:  # a tile of the floor (its border left out: the grid is a fraction of a pixel off)
+        h, w = 512 // rows, 512 // cols
+        crop = (slice(h + 3, 2 * h - 3), slice(w + 3, 2 * w - 3))
+        shifts = [(round(i * 512 / rows) + dy, round(j * 512 / cols) + dx)
+                  for i in range(rows) for j in range(cols) for dy in range(-1, 2) for dx in range(-1, 2)]
+        best = min(np.abs(floor[crop] - np.roll(photo, shift, axis=(0, 1))[crop]).mean() for shift in shifts)
+        assert best < 1.0, f"{name}: a tile of the floor is no whole tile of the photo"
+
+
 def test_empty_home_has_plain_walls_real_floors_and_no_furniture() -> None:
     gen = layouts.generate_scene(3, 0, "test", finish="empty-home")
     names = [m.name for m in gen.scene.materials]

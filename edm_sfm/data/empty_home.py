@@ -19,6 +19,8 @@ from edm_sfm.data.synthetic import Mesh, SceneBuilder, box, face_axes
 
 WHITES = ((0.93, 0.93, 0.92), (0.92, 0.91, 0.88), (0.90, 0.89, 0.85), (0.91, 0.91, 0.90), (0.88, 0.87, 0.84))
 FLOOR_TEXTURE_M = (1.6, 2.6)  # metres a shipped 512-texel texture covers (real tile / fabric scale)
+FLOOR_REPEATS = 4  # periods of a floor photo per floor texture: 6.4-10.4 m, more than a room
+WOOD_FLOOR_M = 6.0  # metres a procedural wood floor covers before it repeats
 FLOOR_TEXELS_PER_M = 256.0  # procedural floors: a 2048-wide ERP pixel spans ~5 mm at the nadir from 1.5 m
 
 
@@ -51,22 +53,26 @@ def palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_r
 
 def floor(b: SceneBuilder, rng: np.random.Generator, split: str) -> int:
     """A floor material: real carpet (40 %), real tiles / stone (35 %) or procedural wood planks (25 %; no wood
-    photo ships)."""
+    photo ships). Photos are laid out without repeating over :data:`FLOOR_REPEATS` periods
+    (:func:`edm_sfm.data.cc0.aperiodic`): a room never shows the same patch of floor twice."""
     r = rng.random()
     size = float(rng.uniform(*FLOOR_TEXTURE_M))
-    if r < 0.4:
-        names = cc0.names("carpet", split)
-        rgb = tx.jitter_colour(((0.62, 0.57, 0.50), (0.55, 0.55, 0.53), (0.50, 0.44, 0.38))[int(rng.integers(3))],
-                               rng, 0.08)
-        texture = cc0.carpet(names[int(rng.integers(len(names)))], tuple(rgb), float(rng.uniform(0.08, 0.16)))
-        return b.material("floor_carpet_cc0", texture, (size, size))
+    kind = "carpet" if r < 0.4 else "tiles"
     if r < 0.75:
-        names = cc0.names("tiles", split)
-        return b.material("floor_tiles_cc0", cc0.tiles(names[int(rng.integers(len(names)))], rng), (size, size))
-    shape = tx.texels((3.0, 3.0), FLOOR_TEXELS_PER_M)
+        names = cc0.names(kind, split)
+        name = names[int(rng.integers(len(names)))]
+        photo = cc0.aperiodic(cc0.load(name), cc0.GRIDS[name], rng, FLOOR_REPEATS)
+        if kind == "carpet":
+            rgb = tx.jitter_colour(((0.62, 0.57, 0.50), (0.55, 0.55, 0.53), (0.50, 0.44, 0.38))[int(rng.integers(3))],
+                                   rng, 0.08)
+            texture = cc0.carpet(photo, tuple(rgb), float(rng.uniform(0.08, 0.16)))
+        else:
+            texture = cc0.tiles(photo, rng)
+        return b.material(f"floor_{kind}_cc0", texture, (size * FLOOR_REPEATS, size * FLOOR_REPEATS))
+    shape = tx.texels((WOOD_FLOOR_M, WOOD_FLOOR_M), FLOOR_TEXELS_PER_M)
     texture = tx.wood(shape, rng, plank_width=int(rng.integers(28, 40)), plank_length=(300, 900),
                       base=tuple(tx.jitter_colour((0.46, 0.36, 0.27), rng, 0.1)))
-    return b.material("floor_wood", texture, (3.0, 3.0))
+    return b.material("floor_wood", texture, (WOOD_FLOOR_M, WOOD_FLOOR_M))
 
 
 def _door_texture(shape: tuple[int, int], rgb, rng: np.random.Generator, panels: int) -> np.ndarray:
