@@ -423,7 +423,7 @@ def run_gtsam_mapper(database_path: str | os.PathLike, image_dir: str | os.PathL
     stages = _Stages(progress)
     try:
         graph, poses, tracks = _map(database_path, options, stages)
-    except (ValueError, RuntimeError, IndexError, KeyError, np.linalg.LinAlgError) as error:  # never a traceback
+    except (RuntimeError, np.linalg.LinAlgError) as error:  # GTSAM's solver failures arrive as RuntimeError
         log.warning("gtsam mapper failed", exc_info=True)
         stages.stop(f"the mapper failed ({type(error).__name__}: {error})")
         graph, poses, tracks = None, {}, None
