@@ -59,6 +59,9 @@ def test_tour_bench_on_a_rendered_walk_through(tmp_path):
         assert r["images"] == 6 and 0 <= r["accurate"] <= r["registered"] <= 6
     again = bench_tour(scene, tmp_path / "work", ["sift"], ["gtsam"])
     assert again["rows"][0]["pairs"]["matched"] == 0
+    spec = bench_tour(scene, tmp_path / "work", ["sift:max_features=2048"], ["gtsam"], max_error_px=3.0)
+    assert spec["rows"][0]["pairs"]["matched"] == 15  # its own database: options are part of the folder name
+    assert (tmp_path / "work" / scene.name / "sift_max_features=2048_err3px" / "database.db").is_file()
     summary = summarize([result])["sift"]
     assert summary["gtsam"]["images"] == 6 and sum(s["scenes_won"] for s in summary.values()) == 1
     with pytest.raises(InputError, match="not a scene"):

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from edm_sfm.bench.sfm import MAPPERS, run_one, score
+from edm_sfm.bench.two_view import parse_matcher_spec
 from edm_sfm.data.generate import load_poses, scene_dirs
 from edm_sfm.errors import InputError
 from edm_sfm.images import scan_folder
@@ -27,19 +28,24 @@ MATCHERS = ("sift", "edm")
 
 
 def bench_tour(scene: Path, work: Path, matchers=MATCHERS, mappers=MAPPERS, progress: bool = False,
-               pairs: str = "exhaustive") -> dict:
-    """Match one scene with each matcher and run each mapper on each database; one row per matcher."""
+               pairs: str = "exhaustive", max_error_px: float = ReconstructOptions.max_error_px) -> dict:
+    """Match one scene with each matcher (a name or a ``NAME:KEY=VALUE,...`` spec) and run each mapper on each
+    database; one row per matcher. ``max_error_px``: the two-view inlier threshold, as ``reconstruct``'s."""
     if not (scene / "images").is_dir() or not (scene / "sparse").is_dir():
         raise InputError(f"{scene}: not a scene written by `edm-sfm data synth` (needs images/ and sparse/)")
     truth = load_poses(scene)
     infos = scan_folder(scene / "images")
     rows = []
     for matcher in matchers:
-        out = work / scene.name / matcher
+        name, options = parse_matcher_spec(matcher)
+        folder = "".join(c if c.isalnum() or c in "-_.=" else "_" for c in matcher)
+        if max_error_px != ReconstructOptions.max_error_px:
+            folder += f"_err{max_error_px:g}px"
+        out = work / scene.name / folder
         out.mkdir(parents=True, exist_ok=True)
         start = time.perf_counter()
-        counts = match_into_database(infos, out / "database.db", ReconstructOptions(matcher=matcher, pairs=pairs),
-                                     progress)
+        settings = ReconstructOptions(matcher=name, pairs=pairs, matcher_options=options, max_error_px=max_error_px)
+        counts = match_into_database(infos, out / "database.db", settings, progress)
         row = {"scene": scene.name, "matcher": matcher, "pairs": counts,
                "matching_s": round(time.perf_counter() - start, 2), "mappers": {}}
         for mapper in mappers:
@@ -99,7 +105,11 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                               "TOURS --scenes 6 --views-per-scene 12 --size 1024x512 --finish textureless --split test`.")
     p.add_argument("dataset", type=Path, help="a dataset folder of `edm-sfm data synth` (or one scene folder)")
     p.add_argument("--work", type=Path, required=True, help="folder for the databases (re-used by later runs)")
-    p.add_argument("--matchers", default=",".join(MATCHERS), help="comma-separated (default %(default)s)")
+    p.add_argument("--matchers", nargs="+", default=[",".join(MATCHERS)],
+                   help="matcher names, comma-separated, and / or specs NAME:KEY=VALUE,... "
+                        "(e.g. --matchers sift,aliked aliked:detection_threshold=0.1) (default %(default)s)")
+    p.add_argument("--max-error-px", type=float, default=ReconstructOptions.max_error_px,
+                   help="two-view inlier threshold in pixels at the matching resolution (default %(default)s)")
     p.add_argument("--mappers", default=",".join(MAPPERS), help="comma-separated (default %(default)s)")
     p.add_argument("--pairs", default="exhaustive", help="pair selection as in reconstruct (default %(default)s)")
     p.add_argument("--scenes", type=int, default=None, metavar="N", help="only the first N scenes")
@@ -114,7 +124,7 @@ def main(args: argparse.Namespace) -> int:
     scenes = scene_dirs(args.dataset)[: args.scenes]
     if not scenes:
         raise InputError(f"{args.dataset}: no scenes of `edm-sfm data synth` in it")
-    matchers = [m for m in args.matchers.split(",") if m]
+    matchers = [m for item in args.matchers for m in ([item] if ":" in item else item.split(",")) if m]
     mappers = [m for m in args.mappers.split(",") if m]
     for mapper in mappers:
         if mapper not in MAPPERS:
@@ -122,7 +132,7 @@ def main(args: argparse.Namespace) -> int:
     progress = not args.json and not getattr(args, "quiet", False)
     results = []
     for scene in scenes:
-        results.append(bench_tour(scene, args.work, matchers, mappers, progress, args.pairs))
+        results.append(bench_tour(scene, args.work, matchers, mappers, progress, args.pairs, args.max_error_px))
         if progress:
             print(format_table(results[-1:]).split("\n", 1)[1], flush=True)
     doc = {"scenes": results, "summary": summarize(results)}
