@@ -105,9 +105,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                               "TOURS --scenes 6 --views-per-scene 12 --size 1024x512 --finish textureless --split test`.")
     p.add_argument("dataset", type=Path, help="a dataset folder of `edm-sfm data synth` (or one scene folder)")
     p.add_argument("--work", type=Path, required=True, help="folder for the databases (re-used by later runs)")
-    p.add_argument("--matchers", nargs="+", default=[",".join(MATCHERS)],
+    p.add_argument("--matchers", nargs="+", default=[",".join(MATCHERS)], metavar="M",
                    help="matcher names, comma-separated, and / or specs NAME:KEY=VALUE,... "
-                        "(e.g. --matchers sift,aliked aliked:detection_threshold=0.1) (default %(default)s)")
+                        f"(e.g. --matchers sift,aliked aliked:detection_threshold=0.1) (default {','.join(MATCHERS)})")
     p.add_argument("--max-error-px", type=float, default=ReconstructOptions.max_error_px,
                    help="two-view inlier threshold in pixels at the matching resolution (default %(default)s)")
     p.add_argument("--mappers", default=",".join(MAPPERS), help="comma-separated (default %(default)s)")
