@@ -43,8 +43,9 @@ def test_accurate_poses_counts_images_within_position_and_rotation_limits():
 
 def test_tour_bench_on_a_rendered_walk_through(tmp_path):
     """Two mappers on one SIFT database of a rendered walk-through (6 views, 512x256: a hard case for SIFT, where
-    COLMAP's incremental mapper finds no initial pair): gtsam places most panoramas within 10 cm and 2°, the
-    database is kept for a re-run (no pair matched twice), and a folder without scenes is a one-line error."""
+    COLMAP's incremental mapper finds no initial pair): gtsam places half the panoramas within 10 cm and 2° and
+    none wrong (the two that no baseline length reaches are left out rather than placed by directions alone),
+    the database is kept for a re-run (no pair matched twice), and a folder without scenes is a one-line error."""
     from edm_sfm.bench.tour import bench_tour, summarize
     from edm_sfm.data import generate
     from edm_sfm.errors import InputError
@@ -54,7 +55,8 @@ def test_tour_bench_on_a_rendered_walk_through(tmp_path):
     result = bench_tour(scene, tmp_path / "work", ["sift"], ["gtsam", "colmap-incremental"])
     row = result["rows"][0]
     assert row["pairs"]["selected"] == 15 and row["pairs"]["matched"] == 15
-    assert row["mappers"]["gtsam"]["accurate"] >= 4, row["mappers"]["gtsam"]
+    gtsam = row["mappers"]["gtsam"]
+    assert gtsam["accurate"] >= 3 and gtsam["registered"] == gtsam["accurate"], gtsam
     for r in row["mappers"].values():
         assert r["images"] == 6 and 0 <= r["accurate"] <= r["registered"] <= 6
     again = bench_tour(scene, tmp_path / "work", ["sift"], ["gtsam"])

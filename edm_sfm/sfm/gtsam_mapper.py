@@ -33,7 +33,6 @@ import pycolmap
 from edm_sfm import sphere
 from edm_sfm.colmap.database import ErpDatabase
 from edm_sfm.errors import InputError
-from edm_sfm.evaluation import align_sim3, apply_sim3
 from edm_sfm.sfm import rotations as rot
 from edm_sfm.sfm import scales
 from edm_sfm.sfm import translations as trans
@@ -302,8 +301,9 @@ def _global_poses(database_path: Path, options: GtsamMapperOptions, stages: _Sta
 
 def _scaled_pose_graph(graph: ViewGraph, tracks: Tracks, poses: Poses, loss: str) -> tuple[Poses, dict]:
     """Baseline lengths from the tracks (:mod:`edm_sfm.sfm.scales`), centres solved from them, then the robust
-    pose graph on those lengths. Nodes the lengths do not reach keep their translation-averaging centres, mapped
-    into the new frame by a similarity fitted on the nodes both have."""
+    pose graph on those lengths. Images the lengths do not reach are left out (their tracks deactivated) for
+    resection to pose against the 3D points: their translation-averaging centres rest on directions alone, and
+    on the empty-home tours those were the ones placed metres off."""
     lengths = scales.solve_lengths(scales.length_ratios(graph, tracks))
     stats = {"edges_with_length": len(lengths)}
     if not lengths:
@@ -311,15 +311,13 @@ def _scaled_pose_graph(graph: ViewGraph, tracks: Tracks, poses: Poses, loss: str
     rotations = {i: p[0] for i, p in poses.items()}
     degree = Counter(n for e in lengths for n in e)  # the centres are solved from the best-connected image
     centres = scales.centres_from_lengths(graph, rotations, lengths, degree.most_common(1)[0][0])
-    old = _centres(poses)
-    common = sorted(set(centres) & set(old))
-    if len(common) < 3:
+    centres = {n: c for n, c in centres.items() if n in poses}
+    if len(centres) < 3:
         return poses, stats
-    if len(centres) < len(old):
-        scale, rotation, shift = align_sim3(np.array([old[n] for n in common]), np.array([centres[n] for n in common]))
-        centres = {**{n: apply_sim3(c, scale, rotation, shift)[0] for n, c in old.items()}, **centres}
-    rotations, centres = trans.pose_graph(graph, rotations, centres, lengths, robust=loss)
-    stats["positioned_from_lengths"] = len(common)
+    rotations, centres = trans.pose_graph(graph, {n: rotations[n] for n in centres}, centres, lengths, robust=loss)
+    tracks.active &= np.isin(tracks.image, list(centres))
+    stats["positioned_from_lengths"] = len(centres)
+    stats["left_to_resection"] = len(poses) - len(centres)
     return _poses(rotations, centres), stats
 
 

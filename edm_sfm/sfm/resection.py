@@ -26,7 +26,7 @@ from edm_sfm.sfm.view_graph import ViewGraph
 @dataclass
 class ResectionOptions:
     max_error_px: float = 4.0  # RANSAC inlier threshold, pixels of the image
-    min_inliers: int = 50
+    min_inliers: int = 20  # 2D-3D inliers; with the ratio below (50 left most images unposed on the empty-home tours)
     min_inlier_ratio: float = 0.3
     max_edge_error_deg: float = 5.0  # a pair rejoins the graph when its relative pose agrees this well
 
