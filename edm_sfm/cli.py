@@ -190,14 +190,14 @@ def _cmd_match(args: argparse.Namespace) -> int:
     from .geometry.verify import verify_matches
     from .images import read_rgb
     from .matching import load_matcher
-    from .matching.base import is_dense
+    from .matching.base import verify_traits
     from .viz import draw_matches, write_rgb
 
     rgb_a, rgb_b = read_rgb(args.a, args.max_size), read_rgb(args.b, args.max_size)
     matcher = load_matcher(args.matcher, **_matcher_options(args, args.matcher))
     matches = matcher.match(rgb_a, rgb_b)
     pose, verdict = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, 2.0 * 360.0 / rgb_a.shape[1],
-                                   dense=is_dense(matcher))
+                                   **verify_traits(matcher))
     inliers = pose.inliers if verdict.accepted else np.zeros(len(matches), bool)
     write_rgb(args.out, draw_matches(rgb_a, rgb_b, matches, inliers))
     if not args.quiet:

@@ -60,6 +60,19 @@ def test_true_geometry_with_outliers_is_accepted():
     assert verdict.accepted and verdict.status == "ok" and pose.num_inliers > 300, verdict.reason
 
 
+def test_unsure_inliers_fail_where_scores_are_match_probabilities():
+    """40 true matches: accepted as they are, and with sure probabilities; with probabilities adding up to less
+    than 15 sure matches (a matcher that says it is unsure) they fail, and scores that are not probabilities are
+    not weighed."""
+    ba, bb = _room_pair(40, 0.0, np.random.default_rng(7))
+    for scores, probabilities, accepted in ((None, True, True), (np.full(40, 0.9), True, True),
+                                            (np.full(40, 0.2), True, False), (np.full(40, 0.2), False, True)):
+        _, verdict = verify_matches(ba, bb, scores, max_error_deg=0.7, probabilities=probabilities)
+        assert verdict.accepted == accepted, (scores is None, probabilities, verdict.reason)
+        if not accepted:
+            assert failure_kind(verdict.reason) == "N inliers worth N sure matches, fewer than N"
+
+
 def test_pure_rotation_is_accepted():
     rng = np.random.default_rng(3)
     ba = _unit(rng.normal(size=(600, 3)))
@@ -101,13 +114,13 @@ def scenes(tmp_path_factory):
 def _verdict(matcher_name: str, path_a: Path, path_b: Path):
     from edm_sfm.images import read_rgb
     from edm_sfm.matching import load_matcher
-    from edm_sfm.matching.base import is_dense
+    from edm_sfm.matching.base import verify_traits
 
     rgb_a, rgb_b = read_rgb(path_a), read_rgb(path_b)
     matcher = load_matcher(matcher_name)
     matches = matcher.match(rgb_a, rgb_b)
     return verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, 2.0 * 360.0 / rgb_a.shape[1],
-                          dense=is_dense(matcher))[1]
+                          **verify_traits(matcher))[1]
 
 
 @pytest.mark.parametrize("matcher_name", ["sift", "edm"])

@@ -179,7 +179,7 @@ def run(pairs: list[Pair], matchers: list[str], work: Path, options: VerifyOptio
     """One row per (matcher, pair): accepted, reason and the verifier's statistics (``cached_only``: only the
     pairs whose matches are already in ``work``)."""
     from ..matching import load_matcher
-    from ..matching.base import is_dense
+    from ..matching.base import verify_traits
 
     rows = []
     for name in matchers:
@@ -190,7 +190,7 @@ def run(pairs: list[Pair], matchers: list[str], work: Path, options: VerifyOptio
             item = cached_matches(pair, name, matcher, work)
             max_error_deg = max_error_px * 360.0 / float(item["width"])
             pose, verdict = verify_matches(item["bearings_a"], item["bearings_b"], item["scores"], max_error_deg,
-                                           options=options, dense=is_dense(matcher))
+                                           options=options, **verify_traits(matcher))
             row = {"matcher": name, "set": pair.set, "pair": pair.key, "accepted": verdict.accepted,
                    "status": verdict.status, "reason": verdict.reason, **verdict.stats}
             truth = _true_pose(pair)

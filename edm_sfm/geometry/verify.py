@@ -6,7 +6,11 @@ returns thousands of matches (a dense one, EDM) gives it a model with hundreds o
 verdict of :func:`verify_pose` works on the matches and the pose only (any matcher), in this order; the first
 test that fails names the reason:
 
-1. **support**: the solver found a model with at least ``min_inliers`` inliers;
+1. **support**: the solver found a model with at least ``min_inliers`` inliers, and, where the matcher's scores
+   are match probabilities (``probabilities``: LightGlue's, see ``matching.base.verify_traits``), inliers whose
+   probabilities add up to ``min_inliers``: as much evidence as that many sure matches (on the 264 pairs of the
+   empty-home test tours at 2048 wide, 9 of the 11 wrong poses `aliked` got verified had less, and 3 of the 86
+   right ones);
 2. **chance** (a-contrario): the same RANSAC, run on the same matches with B's ends shuffled (pairing destroyed,
    the distribution of bearings kept), ``null_trials`` times. The inliers the best of those collects is what this
    threshold and this many matches give by chance; the pose of a sparse matcher (SIFT, ALIKED + LightGlue: false
@@ -120,9 +124,11 @@ def required_coverage(chance: int, options: VerifyOptions, dense: bool = True) -
 
 
 def verify_pose(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarray, max_error_deg: float,
-                options: VerifyOptions | None = None, dense: bool = False) -> Verdict:
+                options: VerifyOptions | None = None, dense: bool = False,
+                probabilities: np.ndarray | None = None) -> Verdict:
     """The verdict on a pose from :func:`relative_pose` of these bearings (N, 3) at this threshold; ``dense``:
-    the matches come from a dense matcher (correlated false matches, see the module docstring)."""
+    the matches come from a dense matcher (correlated false matches, see the module docstring);
+    ``probabilities`` (N,): each match's probability, where the matcher gives one."""
     options = options or VerifyOptions()
     n, k = len(bearings_a), pose.num_inliers
     stats: dict = {"matches": n, "inliers": k, "inlier_ratio": round(k / max(n, 1), 4), "solver": pose.status}
@@ -130,6 +136,12 @@ def verify_pose(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarr
         why = pose.info.get("reason") if pose.status == "failed" else None
         why = why or f"{k} inliers, fewer than {options.min_inliers}"
         return Verdict(False, "failed", f"failed: {why}", stats)
+    if probabilities is not None:
+        evidence = float(np.asarray(probabilities, np.float64)[pose.inliers].sum())
+        stats["inlier_probability_sum"] = round(evidence, 2)
+        if evidence < options.min_inliers:
+            return Verdict(False, "failed", f"failed: {k} inliers worth {evidence:.1f} sure matches, fewer than "
+                           f"{options.min_inliers}", stats)
 
     rotation_only = pose.status == "pure_rotation"
     chance = chance_inliers(bearings_a, bearings_b, max_error_deg, rotation_only, options.null_trials,
@@ -151,13 +163,14 @@ def verify_pose(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarr
 
 def verify_matches(bearings_a: np.ndarray, bearings_b: np.ndarray, scores: np.ndarray | None, max_error_deg: float,
                    min_inliers: int = 15, options: VerifyOptions | None = None,
-                   dense: bool = False) -> tuple[RelativePose, Verdict]:
-    """:func:`relative_pose`, then :func:`verify_pose` on it (``dense``: a dense matcher's matches, e.g.
-    ``edm_sfm.matching.base.is_dense(matcher)``). ``scores`` (the matcher's, unused by the decision) are summarised in
-    the statistics."""
+                   dense: bool = False, probabilities: bool = False) -> tuple[RelativePose, Verdict]:
+    """:func:`relative_pose`, then :func:`verify_pose` on it (``dense`` and ``probabilities``: what the matcher's
+    matches are, ``edm_sfm.matching.base.verify_traits(matcher)``). ``scores`` (the matcher's) are summarised in
+    the statistics, and with ``probabilities`` they are match probabilities that the support test weighs."""
     options = options or VerifyOptions(min_inliers=min_inliers)
     pose = relative_pose(bearings_a, bearings_b, max_error_deg=max_error_deg, min_inliers=min_inliers)
-    verdict = verify_pose(pose, bearings_a, bearings_b, max_error_deg, options, dense)
+    weights = scores if probabilities and scores is not None and len(scores) == len(bearings_a) else None
+    verdict = verify_pose(pose, bearings_a, bearings_b, max_error_deg, options, dense, weights)
     if scores is not None and len(scores) and pose.num_inliers:
         verdict.stats["median_inlier_score"] = round(float(np.median(np.asarray(scores)[pose.inliers])), 4)
     return pose, verdict

@@ -74,6 +74,13 @@ def is_dense(matcher: object) -> bool:
     return bool(getattr(matcher, "dense_matches", False))
 
 
+def verify_traits(matcher: object) -> dict[str, bool]:
+    """Keyword arguments of :func:`edm_sfm.geometry.verify.verify_matches` for this matcher's matches: ``dense``
+    (:func:`is_dense`) and ``probabilities`` (its ``match_probabilities`` attribute: the match scores are
+    probabilities, LightGlue's, that the verifier weighs)."""
+    return {"dense": is_dense(matcher), "probabilities": bool(getattr(matcher, "match_probabilities", False))}
+
+
 @dataclass
 class Features:
     """Local features of one panorama: ``points`` (N,2) ERP pixels of an image of ``size`` (width, height),

@@ -26,7 +26,7 @@ from ..geometry.verify import failure_kind, verify_matches
 from ..images import ImageInfo, load_mask, mask_lookup, nadir_mask, read_rgb, scan_folder
 from ..masking import CameraFixedMask, detect_camera_fixed
 from ..matching import load_matcher, select_pairs
-from ..matching.base import FeatureMatcher, Features, Matcher, Matches, is_dense
+from ..matching.base import FeatureMatcher, Features, Matcher, Matches, verify_traits
 
 log = logging.getLogger(__name__)
 
@@ -191,7 +191,7 @@ class FeatureStore:
 
 def _verify_and_store(
     db: ErpDatabase, quantizer: KeypointQuantizer, ids: tuple[int, int], matches: Matches,
-    options: ReconstructOptions, matching_width: int, dense: bool = False,
+    options: ReconstructOptions, matching_width: int, traits: dict | None = None,
 ) -> str:
     """Two-view verification (:func:`~edm_sfm.geometry.verify.verify_matches`), quantisation of the inliers,
     and the database write of one pair. Returns the verdict's one-line reason (e.g. "failed: inliers cover ...")."""
@@ -201,7 +201,7 @@ def _verify_and_store(
         return f"failed: {len(matches)} matches, fewer than {options.min_inliers}"
     max_error_deg = options.max_error_px * 360.0 / matching_width
     pose, verdict = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, max_error_deg,
-                                   min_inliers=options.min_inliers, dense=dense)
+                                   min_inliers=options.min_inliers, **(traits or {}))
     status = verdict.status
     if status == "failed":
         index_matches = np.zeros((0, 2), np.uint32)
@@ -261,7 +261,7 @@ def match_into_database(
                 matches = match_pair(matcher, rgb_a, rgb_b, infos[i], infos[j], masks)
                 width = rgb_a.shape[1]
             reason = _verify_and_store(db, quantizer, (ids[i], ids[j]), matches, options, width,
-                                       dense=is_dense(matcher))
+                                       verify_traits(matcher))
             if reason.startswith("failed"):
                 reasons[failure_kind(reason)] += 1
         counts = {"selected": len(pairs), "matched": len(todo), **_database_pair_statistics(db),

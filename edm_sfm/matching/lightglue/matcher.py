@@ -33,6 +33,7 @@ class AlikedMatcher:
     """
 
     name = "aliked"
+    match_probabilities = True  # LightGlue's match probabilities (see matching.base.verify_traits)
 
     def __init__(self, model: str = "aliked-n16", projection: str = "erp", max_keypoints: int = 4096,
                  detection_threshold: float = 0.2, match_threshold: float = 0.1, fov: float = 100.0,
