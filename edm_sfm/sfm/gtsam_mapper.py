@@ -2,7 +2,8 @@
 
 Stages (timed in the returned stats): view graph (min support, rotation-cycle pruning, largest component) ->
 rotation averaging (Shonan + robust refinement) -> translation directions (MFAS, TranslationRecovery) -> tracks
-(union-find) -> baseline lengths from the tracks and a robust Pose3 pose graph on them -> ray triangulation ->
+(union-find) -> baseline lengths from the tracks and a robust Pose3 pose graph on them (images the lengths do
+not reach wait for resection) -> ray triangulation ->
 bundle adjustment on bearings alternating with re-triangulation, track completion and outlier removal ->
 resection of the images left out (then the tracks and bundle adjustment again) -> gauge and metric scale ->
 a ``pycolmap.Reconstruction`` (EQUIRECTANGULAR cameras, trivial rigs and frames, points with tracks and colours).
