@@ -34,8 +34,9 @@ def _images(scene: Path) -> list[np.ndarray]:
 
 
 def test_shipped_textures_load_from_the_package() -> None:
-    """All six CC0 textures load from package data (no ../shared), each split has carpets and tiles."""
-    assert len(cc0.TEXTURES) <= 6
+    """All six CC0 textures load from package data (no ../shared), each split has carpets and tiles, and each
+    has its tile grid (cc0.aperiodic needs it)."""
+    assert set(cc0.GRIDS) == set(cc0.TEXTURES)
     for name in cc0.TEXTURES:
         image = cc0.load(name)
         assert image.shape == (512, 512, 3) and image.dtype == np.uint8
