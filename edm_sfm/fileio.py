@@ -1,4 +1,5 @@
-"""Atomic file writes: a long job interrupted at any moment never leaves a half-written output."""
+"""Atomic file writes (a long job interrupted at any moment never leaves a half-written output) and safe
+file names."""
 
 from __future__ import annotations
 
@@ -32,3 +33,9 @@ def write_json(path: str | Path, data: object) -> None:
     """Write JSON atomically (indented, UTF-8; paths and other non-JSON values as strings)."""
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(data, indent=2, default=str) + "\n", encoding="utf-8")
+
+
+def safe_name(text: str) -> str:
+    """``text`` as one file or folder name: characters other than letters, digits and ``-_.=`` become ``_``
+    (e.g. a matcher spec ``aliked:projection=cube`` -> ``aliked_projection=cube``)."""
+    return "".join(c if c.isalnum() or c in "-_.=" else "_" for c in text)

@@ -21,6 +21,7 @@ from edm_sfm.bench.sfm import MAPPERS, run_one, score
 from edm_sfm.bench.two_view import parse_matcher_spec
 from edm_sfm.data.generate import load_poses, scene_dirs
 from edm_sfm.errors import InputError
+from edm_sfm.fileio import safe_name
 from edm_sfm.images import scan_folder
 from edm_sfm.sfm.pipeline import ReconstructOptions, match_into_database
 
@@ -38,7 +39,7 @@ def bench_tour(scene: Path, work: Path, matchers=MATCHERS, mappers=MAPPERS, prog
     rows = []
     for matcher in matchers:
         name, options = parse_matcher_spec(matcher)
-        folder = "".join(c if c.isalnum() or c in "-_.=" else "_" for c in matcher)
+        folder = safe_name(matcher)
         if max_error_px != ReconstructOptions.max_error_px:
             folder += f"_err{max_error_px:g}px"
         out = work / scene.name / folder

@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from ..colmap import Config, ErpDatabase, KeypointQuantizer, PairGeometry, run_mapper, write_model, write_points_ply
 from ..errors import InputError
-from ..fileio import write_json
+from ..fileio import safe_name, write_json
 from ..geometry.verify import failure_kind, verify_matches
 from ..images import ImageInfo, load_mask, mask_lookup, nadir_mask, read_rgb, scan_folder
 from ..masking import CameraFixedMask, detect_camera_fixed
@@ -151,7 +151,7 @@ class FeatureStore:
     def __init__(self, matcher: FeatureMatcher, folder: Path, cache: _ImageCache, masks: dict[str, np.ndarray]):
         self.matcher, self.cache, self.masks = matcher, cache, masks
         key = f"{matcher.feature_key}-w{cache.max_width or 'full'}"
-        self.folder = folder / "".join(c if c.isalnum() or c in "-_.=" else "_" for c in key)
+        self.folder = folder / safe_name(key)
         self._items: dict[str, Features] = {}
         self.extracted = 0  # this run's extractions (the rest came from disk)
 
