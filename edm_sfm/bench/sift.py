@@ -21,6 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from edm_sfm.bench.two_view import relative_gt
 from edm_sfm.errors import InputError
 from edm_sfm.geometry.two_view import direction_angle_deg, rotation_angle_deg
 from edm_sfm.images import ImageInfo, read_rgb, scan_folder
@@ -48,9 +49,8 @@ def pair_is_correct(truth: dict, name_a: str, name_b: str, rotation: np.ndarray 
     """Whether an estimated ``cam_b_from_cam_a`` agrees with the true poses (see the module docstring)."""
     if rotation is None:
         return False
-    (ra, ta), (rb, tb) = truth[name_a], truth[name_b]
-    r_true = rb @ ra.T
-    t_true = tb - r_true @ ta
+    ta = truth[name_a][1]
+    r_true, t_true = relative_gt(truth[name_a], truth[name_b])
     if rotation_angle_deg(r_true, np.asarray(rotation)) > CORRECT_ROTATION_DEG:
         return False
     t = np.zeros(3) if translation is None else np.asarray(translation, np.float64)

@@ -168,7 +168,7 @@ def verify_matches(bearings_a: np.ndarray, bearings_b: np.ndarray, scores: np.nd
     matches are, ``edm_sfm.matching.base.verify_traits(matcher)``). ``scores`` (the matcher's) are summarised in
     the statistics, and with ``probabilities`` they are match probabilities that the support test weighs."""
     options = options or VerifyOptions(min_inliers=min_inliers)
-    pose = relative_pose(bearings_a, bearings_b, max_error_deg=max_error_deg, min_inliers=min_inliers)
+    pose = relative_pose(bearings_a, bearings_b, max_error_deg=max_error_deg, min_inliers=options.min_inliers)
     weights = scores if probabilities and scores is not None and len(scores) == len(bearings_a) else None
     verdict = verify_pose(pose, bearings_a, bearings_b, max_error_deg, options, dense, weights)
     if scores is not None and len(scores) and pose.num_inliers:
