@@ -52,6 +52,15 @@ def camera_center(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     return -np.asarray(rotation).T @ np.asarray(translation)
 
 
+def world_rotation_offset(estimated, reference, inliers: np.ndarray | None = None) -> np.ndarray:
+    """The world rotation ``G`` with ``R_est_i ≈ R_ref_i @ G`` for camera rotations (cam_from_world), the
+    chordal mean of ``R_ref_i^T R_est_i`` over ``inliers`` (default all)."""
+    est, ref = np.asarray(estimated, dtype=np.float64), np.asarray(reference, dtype=np.float64)
+    pick = np.ones(len(est), bool) if inliers is None else np.asarray(inliers, bool)
+    u, _, vt = np.linalg.svd(np.einsum("nji,njk->ik", ref[pick], est[pick]))
+    return u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+
+
 def rotation_errors_deg(estimated: list[np.ndarray], reference: list[np.ndarray],
                         inliers: np.ndarray | None = None) -> np.ndarray:
     """Per-image angle (degrees) between estimated and reference camera rotations (cam_from_world) after the one
@@ -59,9 +68,7 @@ def rotation_errors_deg(estimated: list[np.ndarray], reference: list[np.ndarray]
     Taken from the orientations themselves, so it is well posed even where the centres are collinear (a corridor
     walk), where a rotation fitted to the centres leaves the turn about the walk's axis free."""
     est, ref = np.asarray(estimated, dtype=np.float64), np.asarray(reference, dtype=np.float64)
-    pick = np.ones(len(est), bool) if inliers is None else np.asarray(inliers, bool)
-    u, _, vt = np.linalg.svd(np.einsum("nji,njk->ik", ref[pick], est[pick]))
-    offset = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt  # R_est ≈ R_ref @ offset
+    offset = world_rotation_offset(est, ref, inliers)
     delta = np.einsum("nij,kj,nlk->nil", est, offset, ref)  # R_est offset^T R_ref^T
     return np.degrees(np.arccos(np.clip((np.trace(delta, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)))
 

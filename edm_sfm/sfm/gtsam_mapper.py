@@ -34,6 +34,7 @@ import pycolmap
 from edm_sfm import sphere
 from edm_sfm.colmap.database import ErpDatabase
 from edm_sfm.errors import InputError
+from edm_sfm.evaluation import world_rotation_offset
 from edm_sfm.sfm import rotations as rot
 from edm_sfm.sfm import scales
 from edm_sfm.sfm import translations as trans
@@ -388,17 +389,33 @@ def _refine(graph: ViewGraph, poses: Poses, options: GtsamMapperOptions, stages:
 def _map(database_path: Path, options: GtsamMapperOptions, stages: _Stages) -> tuple[ViewGraph, Poses, Tracks | None]:
     """Global poses, bundle adjustment and resection rounds; fewer than 2 poses when no model can be built."""
     graph, poses = _global_poses(database_path, options, stages)
+    averaged = {i: R for i, (R, _) in poses.items()}  # rotation averaging's, also of the images left out below
     tracks = None
     if len(poses) >= 2:
         tracks, poses = _refine(graph, poses, options, stages)
     full = load_view_graph(database_path, options.min_inliers) if options.resection_rounds else None
+    failed: set[int] = set()  # posed by resection, then dropped by the bundle adjustment: not tried again
     for _ in range(options.resection_rounds if len(poses) >= 2 else 0):
-        counts = resect_missing(database_path, full, graph, tracks, poses, options.resection)
+        before = set(poses)
+        counts = resect_missing(database_path, full, graph, tracks, poses, options.resection,
+                                _rotations_in_model_frame(averaged, poses), skip=failed)
         stages.done("resection", **counts)
         if not counts["registered"]:
             break
+        added = set(poses) - before
         tracks, poses = _refine(graph, poses, replace(options, pose_graph=False), stages)
+        failed |= added - set(poses)
     return graph, poses, tracks
+
+
+def _rotations_in_model_frame(averaged: dict[int, np.ndarray], poses: Poses) -> dict[int, np.ndarray]:
+    """Averaged rotations of the images not in ``poses``, turned into the frame of ``poses`` (the bundle
+    adjustment and pose graph may turn the world slightly), by the chordal mean offset over the posed images."""
+    common = [i for i in poses if i in averaged]
+    if not common:
+        return {}
+    offset = world_rotation_offset([poses[i][0] for i in common], [averaged[i] for i in common])
+    return {i: R @ offset for i, R in averaged.items() if i not in poses}
 
 
 def run_gtsam_mapper(database_path: str | os.PathLike, image_dir: str | os.PathLike | None,

@@ -7,6 +7,15 @@ still be checked the way an incremental mapper checks every image: its verified 
 that puts many of them within a few pixels (LO-RANSAC absolute pose on the ERP camera, pycolmap) is a fact about
 the 3D structure, which the matches of a wrong pair do not fit. Accepted images get back their pairs that agree
 with the new pose, so they join the tracks and the bundle adjustment.
+
+Every image is tried with several candidate poses, and the one that fits most 2D-3D points wins: a free 6-DoF
+pose, and the rotation each of its verified pairs gives it with only the centre fitted (a 2-point RANSAC on the
+rays from the 3D points, :func:`centre_from_rays`). Where rotation averaging already gave the image a rotation
+(it was left out only because no baseline length reached it, e.g. a room joined by one doorway pair whose
+matches share few tracks), only candidates near that rotation count, and a handful of points suffices, as three
+unknowns are fitted; a symmetric room's mirrored pose, which a wrong pair's matches can support, is then out of
+reach. Without one, every candidate needs the free pose's support. Either way a new pose must agree with at
+least one of the image's verified pairs (rotation and baseline direction), an independent check on the fit.
 """
 
 from __future__ import annotations
@@ -17,8 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 import pycolmap
 
+from edm_sfm import sphere
 from edm_sfm.colmap.database import ErpDatabase
-from edm_sfm.geometry import rotation_angle_deg
+from edm_sfm.geometry import rotation_angle_deg, triangulate_rays
 from edm_sfm.sfm.tracks import Poses, Tracks, keypoint_tracks
 from edm_sfm.sfm.view_graph import ViewGraph
 
@@ -29,6 +39,10 @@ class ResectionOptions:
     min_inliers: int = 20  # 2D-3D inliers; with the ratio below (50 left most images unposed on the empty-home tours)
     min_inlier_ratio: float = 0.3
     max_edge_error_deg: float = 5.0  # a pair rejoins the graph when its relative pose agrees this well
+    # with a rotation from rotation averaging only the centre is fitted (3 unknowns): this many inliers, at least
+    min_centre_inliers: int = 8
+    max_prior_deg: float = 15.0  # a pose further than this from the image's averaged rotation is not taken
+    centre_iterations: int = 200  # RANSAC samples (pairs of rays) for the centre
 
 
 def _cameras(database_path: str | os.PathLike) -> dict[int, pycolmap.Camera]:
@@ -72,26 +86,127 @@ def _agrees(edge, poses: Poses, max_error_deg: float) -> bool:
     return bool(norm > 0 and np.degrees(np.arccos(np.clip(edge.translation @ t / norm, -1, 1))) <= max_error_deg)
 
 
+def centre_from_rays(pixels: np.ndarray, points: np.ndarray, rotation: np.ndarray, size: tuple[int, int],
+                     max_error_deg: float, iterations: int = 200, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The camera centre of an image whose rotation (cam_from_world) is known, from 2D-3D correspondences: each
+    pixel's ray, turned into the world, must pass through its point, so the centre is the point nearest to the
+    rays drawn back from the points (:func:`triangulate_rays`). 2-point RANSAC on the angular error, then a
+    refit on the inliers weighted by 1 / distance^2 (so the residual is an angle). Returns (centre (3,), inlier
+    mask); the mask is all False when no sample gives a centre."""
+    rays = sphere.pixel_to_bearing(pixels, *size) @ rotation  # R^T b: the rays in the world frame
+    rng = np.random.default_rng(seed)
+    n = len(points)
+    best_centre, best = np.full(3, np.nan), np.zeros(n, bool)
+    if n < 2:
+        return best_centre, best
+    samples = np.array([rng.choice(n, 2, replace=False) for _ in range(iterations)])
+    centres = triangulate_rays(points[samples], rays[samples])  # (iterations, 3)
+
+    def inliers(centre: np.ndarray) -> np.ndarray:
+        return np.degrees(sphere.angle_between(points - centre, rays)) < max_error_deg
+
+    for centre in centres[np.isfinite(centres).all(axis=1)]:
+        mask = inliers(centre)
+        if mask.sum() > best.sum():
+            best_centre, best = centre, mask
+    for _ in range(3):
+        if best.sum() < 2:
+            break
+        weights = 1.0 / np.maximum(np.sum((points[best] - best_centre) ** 2, axis=1), 1e-12)
+        centre = triangulate_rays(points[best], rays[best], weights)
+        if not np.isfinite(centre).all() or inliers(centre).sum() < best.sum():
+            break
+        best_centre, best = centre, inliers(centre)
+    return best_centre, best
+
+
+def _angular_inliers(pose: tuple[np.ndarray, np.ndarray], rays: np.ndarray, points: np.ndarray,
+                     max_error_deg: float) -> np.ndarray:
+    """Which correspondences (camera-frame rays, world points) ``pose`` (R, t) fits within ``max_error_deg``."""
+    R, t = pose
+    return np.degrees(sphere.angle_between(points @ R.T + t, rays)) < max_error_deg
+
+
+def _candidate_rotations(image: int, full: ViewGraph, poses: Poses) -> list[np.ndarray]:
+    """``image``'s rotation as each of its verified pairs with a posed image gives it."""
+    out = []
+    for (i, j), edge in full.edges.items():
+        if i == image and j in poses:
+            out.append(edge.rotation.T @ poses[j][0])  # R_j = R_ij R_i
+        elif j == image and i in poses:
+            out.append(edge.rotation @ poses[i][0])
+    return out
+
+
+def _pose(image: int, pixels: np.ndarray, points: np.ndarray, camera: pycolmap.Camera,
+          rotations: list[np.ndarray], prior: np.ndarray | None,
+          options: ResectionOptions) -> tuple[np.ndarray, np.ndarray] | None:
+    """The best-supported pose (R, t) of ``image``, or None. Candidates: the centre fitted
+    (:func:`centre_from_rays`) under each rotation of ``rotations`` (and ``prior``), and a free LO-RANSAC absolute
+    pose; with a ``prior`` (rotation averaging's) only those within ``max_prior_deg`` of it. The winner is
+    refined in all six degrees of freedom on its inliers."""
+    pixel_deg = 360.0 / camera.width
+    max_error_deg = options.max_error_px * pixel_deg
+    rays = sphere.pixel_to_bearing(pixels, camera.width, camera.height)
+    candidates = []
+    for R in rotations + ([prior] if prior is not None else []):
+        centre, mask = centre_from_rays(pixels, points, R, (camera.width, camera.height), max_error_deg,
+                                        options.centre_iterations, seed=image)
+        if mask.sum() >= options.min_centre_inliers:
+            candidates.append((R, -R @ centre))
+    if len(pixels) >= options.min_inliers:
+        estimation = pycolmap.AbsolutePoseEstimationOptions()
+        estimation.ransac.max_error = options.max_error_px
+        result = pycolmap.estimate_and_refine_absolute_pose(pixels, points, camera, estimation)
+        if result is not None:
+            pose = result["cam_from_world"]
+            candidates.append((np.asarray(pose.rotation.matrix()), np.asarray(pose.translation)))
+    if prior is not None:
+        candidates = [c for c in candidates if rotation_angle_deg(c[0], prior) <= options.max_prior_deg]
+    counts = [int(_angular_inliers(c, rays, points, max_error_deg).sum()) for c in candidates]
+    # without a prior, the rotation is one more thing to fit, and a wrong pair's matches can support a wrong one:
+    # every candidate must then pass the free pose's bar
+    needed = options.min_centre_inliers if prior is not None else max(options.min_inliers,
+                                                                       options.min_inlier_ratio * len(pixels))
+    if not counts or max(counts) < needed:
+        return None
+    best = candidates[int(np.argmax(counts))]
+    mask = _angular_inliers(best, rays, points, max_error_deg)
+    refined = pycolmap.refine_absolute_pose(pycolmap.Rigid3d(pycolmap.Rotation3d(best[0]), best[1]), pixels, points,
+                                            mask, camera)
+    if refined is not None:
+        pose = refined["cam_from_world"]
+        candidate = (np.asarray(pose.rotation.matrix()), np.asarray(pose.translation))
+        if _angular_inliers(candidate, rays, points, max_error_deg).sum() >= mask.sum():
+            best = candidate
+    return best
+
+
 def resect_missing(database_path: str | os.PathLike, full: ViewGraph, graph: ViewGraph, tracks: Tracks,
-                   poses: Poses, options: ResectionOptions | None = None) -> dict:
-    """Pose the images of ``full`` (every verified pair) that are not in ``poses`` against the model; accepted
-    ones are added to ``poses`` and their agreeing pairs to ``graph`` (both in place). Returns counts."""
+                   poses: Poses, options: ResectionOptions | None = None,
+                   rotations: dict[int, np.ndarray] | None = None, skip: set[int] = frozenset()) -> dict:
+    """Pose the images of ``full`` (every verified pair) that are not in ``poses`` (nor in ``skip``) against the
+    model; accepted ones are added to ``poses`` and their agreeing pairs to ``graph`` (both in place).
+    ``rotations``: known rotations (in the model's frame) of some of them. Returns counts."""
     options = options or ResectionOptions()
+    rotations = rotations or {}
     tried, added = 0, []
     cameras = _cameras(database_path)
     track_of = keypoint_tracks(tracks, {i: full.keypoints[i] for i in poses})  # of the images posed before
-    for image in sorted(set(full.names) - set(poses)):
+    for image in sorted(set(full.names) - set(poses) - set(skip)):
         pixels, points = correspondences(full, tracks, track_of, image)
-        if len(pixels) < options.min_inliers:
+        if len(pixels) < options.min_centre_inliers:
             continue
         tried += 1
-        estimation = pycolmap.AbsolutePoseEstimationOptions()
-        estimation.ransac.max_error = options.max_error_px
-        result = pycolmap.estimate_and_refine_absolute_pose(pixels, points, cameras[image], estimation)
-        if result is None or result["num_inliers"] < max(options.min_inliers, options.min_inlier_ratio * len(pixels)):
+        pose = _pose(image, pixels, points, cameras[image], _candidate_rotations(image, full, poses),
+                     rotations.get(image), options)
+        if pose is None:
             continue
-        pose = result["cam_from_world"]
-        poses[image] = (np.asarray(pose.rotation.matrix()), np.asarray(pose.translation))
+        trial = {**poses, image: pose}
+        if not any(_agrees(edge, trial, options.max_edge_error_deg) for (i, j), edge in full.edges.items()
+                   if image in (i, j) and i in trial and j in trial):
+            continue  # the 2D-3D fit contradicts every verified pair it came from: a wrong pose
+        poses[image] = pose
         added.append(image)
     for (i, j), edge in full.edges.items():
         if (i in added or j in added) and i in poses and j in poses and _agrees(edge, poses, options.max_edge_error_deg):
