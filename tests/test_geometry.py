@@ -97,6 +97,24 @@ def test_relative_pose_with_sixty_percent_outliers():
     assert np.mean(pose.inliers[inlier]) > 0.97 and np.sum(pose.inliers & ~inlier) < 0.02 * np.sum(~inlier)
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_relative_pose_of_a_weak_pair_three_quarters_wrong(seed):
+    """120 matches, 75 % of them wrong (a white-walled pair): the 5-point solver (the default) finds the pose;
+    the 8-point one with the same iteration cap needs ~0.25^-8 = 65 000 samples for one clean one."""
+    ba, bb, R, t, inlier, _ = scene(100 + seed, n=120, outliers=0.75)
+    pose = relative_pose(ba, bb)
+    assert pose.status == "ok"
+    assert rotation_angle_deg(R, pose.rotation) < 0.5 and direction_angle_deg(t, pose.translation) < 2.0
+    assert np.mean(pose.inliers[inlier]) > 0.9
+
+
+def test_the_eight_point_solver_is_still_there():
+    ba, bb, R, t, _, _ = scene(7, n=500, outliers=0.3)
+    pose = relative_pose(ba, bb, solver="eight-point")
+    assert pose.status == "ok"
+    assert rotation_angle_deg(R, pose.rotation) < 0.1 and direction_angle_deg(t, pose.translation) < 0.2
+
+
 def test_relative_pose_accepts_any_length_is_deterministic_and_converts_to_rigid3d():
     ba, bb, R, t, _, X = scene(7, n=1500)
     rng = np.random.default_rng(1)

@@ -60,6 +60,17 @@ def test_true_geometry_with_outliers_is_accepted():
     assert verdict.accepted and verdict.status == "ok" and pose.num_inliers > 300, verdict.reason
 
 
+def test_a_weak_sparse_pair_is_posed_by_the_five_point_solver_and_a_dense_one_keeps_the_eight_point():
+    """120 matches, 70 % wrong: accepted with the sparse matchers' 5-point solver (whose shuffled-match null is
+    the 5-point one too); a dense matcher's matches go to the 8-point solver its thresholds were chosen with."""
+    ba, bb = _room_pair(120, 0.7, np.random.default_rng(5))
+    pose, verdict = verify_matches(ba, bb, None, max_error_deg=0.7)
+    assert pose.info["solver"] == "five-point" and verdict.accepted, verdict.reason
+    assert verdict.stats["chance_inliers"] < pose.num_inliers / 2
+    pose, _ = verify_matches(ba, bb, None, max_error_deg=0.7, dense=True)
+    assert pose.info["solver"] == "eight-point"
+
+
 def test_unsure_inliers_fail_where_scores_are_match_probabilities():
     """40 true matches: accepted as they are, and with sure probabilities; with probabilities adding up to less
     than 15 sure matches (a matcher that says it is unsure) they fail, and scores that are not probabilities are

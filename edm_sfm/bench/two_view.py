@@ -21,6 +21,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..geometry import direction_angle_deg, relative_pose, rotation_angle_deg
+from ..geometry.two_view import SOLVERS
 
 THRESHOLDS = (5.0, 10.0, 20.0)
 FAILURE_DEG = 90.0
@@ -142,7 +143,7 @@ def _features_once(matcher: object):
 
 def run_two_view(dataset: str | Path, matchers: dict[str, object], window: int = 2, min_overlap: float = 0.3,
                  max_pairs: int | None = None, max_error_deg: float = 0.5, progress: bool = False,
-                 mask_nadir_deg: float = 0.0) -> dict:
+                 mask_nadir_deg: float = 0.0, solver: str = "five-point") -> dict:
     """AUC@5/10/20, median error and seconds per pair of every matcher (name -> object with ``match``).
 
     ``mask_nadir_deg`` drops the matches within that angle of the nadir in either panorama (a tripod)."""
@@ -170,7 +171,7 @@ def run_two_view(dataset: str | Path, matchers: dict[str, object], window: int =
             started = time.perf_counter()
             matches = match(path_a, images[path_a], path_b, images[path_b])
             matches = matches.select((matches.bearings_a[:, 1] < min_y) & (matches.bearings_b[:, 1] < min_y))
-            estimate = relative_pose(matches.bearings_a, matches.bearings_b, max_error_deg=max_error_deg)
+            estimate = relative_pose(matches.bearings_a, matches.bearings_b, max_error_deg=max_error_deg, solver=solver)
             seconds.append(time.perf_counter() - started)
             counts.append(len(matches))
             rotation_gt, translation_gt = relative_gt(poses[scene][a], poses[scene][b])
@@ -268,6 +269,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--min-overlap", type=float, default=0.3, help="minimum GT overlap of a pair (default 0.3)")
     p.add_argument("--max-pairs", type=int, default=None)
     p.add_argument("--max-error", type=float, default=0.5, metavar="DEG", help="RANSAC inlier threshold (default 0.5°)")
+    p.add_argument("--solver", choices=SOLVERS, default="five-point",
+                   help="essential-matrix RANSAC: pycolmap's 5-point or the 8-point one (default %(default)s)")
     p.add_argument("--mask-nadir", type=float, default=0.0, metavar="DEG",
                    help="drop matches within DEG of the nadir in either panorama (a tripod) (default: 0, none)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
@@ -279,7 +282,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def _cmd_two_view(args: argparse.Namespace) -> int:
     matchers = build_matchers(args.matcher, args.weights, args.official, args.device)
     results = run_two_view(args.dataset, matchers, args.window, args.min_overlap, args.max_pairs, args.max_error,
-                           progress=not args.quiet and not args.json, mask_nadir_deg=args.mask_nadir)
+                           progress=not args.quiet and not args.json, mask_nadir_deg=args.mask_nadir,
+                           solver=args.solver)
     if args.out:
         args.out.write_text(json.dumps(results, indent=2))
     print(json.dumps(results, indent=2) if args.json else format_table(results))

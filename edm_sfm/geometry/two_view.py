@@ -3,9 +3,12 @@
 Convention (DESIGN.md §2): ``X_b = R X_a + t`` (cam_b_from_cam_a), bearings are unit 3-vectors anywhere on
 the sphere, the epipolar constraint is ``b_b^T E b_a = 0`` with ``E = [t]x R``.
 
-Pipeline of :func:`relative_pose`: 8-point essential matrix on the raw bearings (unit vectors are already
-well conditioned, every entry in [-1, 1]) inside a vectorised MSAC RANSAC with local optimisation and an
-angular residual; decomposition chosen by ray cheirality (depths along the bearings, not z); robust
+Pipeline of :func:`relative_pose`: the essential model by pycolmap's 5-point LO-RANSAC on the rays (the
+default, ``solver="five-point"``: a clean sample of 5 is found at inlier ratios where one of 8 is not, e.g. 25 %
+of the matches of a white-walled pair; its inliers are re-taken with the angular residual below), or by this
+module's 8-point essential matrix on the raw bearings (unit vectors are already well conditioned, every entry in
+[-1, 1]) inside a vectorised MSAC RANSAC with local optimisation and an angular residual, decomposed by ray
+cheirality (depths along the bearings, not z); then robust
 Levenberg-Marquardt refinement of (R, t) on the inliers; and a competing rotation-only model (2-point
 Kabsch RANSAC) that turns the answer into ``"pure_rotation"`` when it explains nearly as much.
 """
@@ -16,6 +19,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import pycolmap
 
 from edm_sfm.geometry.triangulation import triangulate_midpoint
 from edm_sfm.sphere import angle_between
@@ -24,6 +28,7 @@ _BATCH = 128  # hypotheses per vectorised RANSAC step
 _PREVIEW = 256  # points of the preemptive scoring subset
 _KEEP = 8  # hypotheses per step that are scored on all points
 _LO_SCALES = (3.0, 2.0, 1.5, 1.0, 1.0, 1.0)  # threshold multipliers of the local optimisation refits
+SOLVERS = ("five-point", "eight-point")  # of the essential model in relative_pose
 
 
 # --- small generic helpers -------------------------------------------------------------------
@@ -357,6 +362,7 @@ def relative_pose(
     min_parallax_deg: float | None = None,
     chance_factor: float = 3.0,
     refine: bool = True,
+    solver: str = "five-point",
 ) -> RelativePose:
     """Relative pose ``X_b = R X_a + t`` from bearing correspondences (N, 3) of any positive length.
 
@@ -368,6 +374,8 @@ def relative_pose(
     ``chance_factor`` times the number that a random essential matrix would gather by chance.
     Rows with NaN/inf/zero length are never inliers. Deterministic for a given ``seed``.
     """
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown solver {solver!r} (one of {', '.join(SOLVERS)})")
     ba_all, va = _unit_rows(np.asarray(bearings_a, dtype=np.float64).reshape(-1, 3))
     bb_all, vb = _unit_rows(np.asarray(bearings_b, dtype=np.float64).reshape(-1, 3))
     if len(ba_all) != len(bb_all):
@@ -385,7 +393,7 @@ def relative_pose(
     thr2 = math.sin(thr) ** 2
     min_parallax = max_error_deg if min_parallax_deg is None else min_parallax_deg
     required = max(min_inliers, 8, int(math.ceil(chance_factor * n * math.sin(thr))))
-    info: dict = {"num_valid": n, "required_inliers": required}
+    info: dict = {"num_valid": n, "required_inliers": required, "solver": solver}
 
     def full_mask(mask):
         out = np.zeros(n_all, dtype=bool)
@@ -393,12 +401,18 @@ def relative_pose(
         return out
 
     # essential model
-    E, mask, iters = _ransac(eight_point, _epipolar_sin2, ba, bb, 8, thr2, confidence, max_iterations, rng,
-                             min_inlier_ratio=min(required / n, 1.0))
-    info["essential_iterations"] = iters
-    ess_ok = E is not None and mask.sum() >= required and not _degenerate_essential(ba[mask], bb[mask])
+    if solver == "five-point":
+        R, t, mask = _five_point_ransac(ba, bb, thr, thr2, confidence, max_iterations, seed)
+        ess_ok = R is not None
+    else:
+        E, mask, iters = _ransac(eight_point, _epipolar_sin2, ba, bb, 8, thr2, confidence, max_iterations, rng,
+                                 min_inlier_ratio=min(required / n, 1.0))
+        info["essential_iterations"] = iters
+        ess_ok = E is not None
+        if ess_ok:
+            R, t, _ = choose_by_cheirality(E, ba[mask], bb[mask])
+    ess_ok = ess_ok and mask.sum() >= required and not _degenerate_essential(ba[mask], bb[mask])
     if ess_ok:
-        R, t, _ = choose_by_cheirality(E, ba[mask], bb[mask])
         for _ in range(5 if refine else 0):
             if mask.sum() < 8:
                 break
@@ -441,6 +455,22 @@ def relative_pose(
     if ess_ok:
         return RelativePose(R, t / np.linalg.norm(t), full_mask(mask), "ok", info)
     return _failed(n_all, reason="too few inliers", **info)
+
+
+def _five_point_ransac(ba, bb, thr, thr2, confidence, max_iterations, seed):
+    """(R, t, inlier mask) from pycolmap's 5-point LO-RANSAC on the rays, or (None, None, empty mask); the
+    inliers are then re-taken with this module's angular residual."""
+    options = pycolmap.RANSACOptions()
+    options.max_error = math.sin(thr)
+    options.confidence = confidence
+    options.max_num_trials = max_iterations
+    options.random_seed = seed
+    result = pycolmap.estimate_relative_pose(ba, bb, options)
+    if result is None:
+        return None, None, np.zeros(len(ba), bool)
+    pose = result["cam2_from_cam1"]
+    R, t = np.asarray(pose.rotation.matrix()), np.asarray(pose.translation)
+    return R, t, _final_inliers(R, t, ba, bb, thr2, thr)
 
 
 def _degenerate_essential(ba: np.ndarray, bb: np.ndarray) -> bool:

@@ -35,8 +35,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .two_view import (RelativePose, _epipolar_sin2, _ransac, _rotation_sin2, _unit_rows, eight_point, kabsch,
-                       relative_pose)
+from .two_view import (RelativePose, _epipolar_sin2, _five_point_ransac, _ransac, _rotation_sin2, _unit_rows,
+                       eight_point, kabsch, relative_pose)
 
 
 @dataclass
@@ -58,6 +58,12 @@ class VerifyOptions:
     dense_coverage: float = 0.12  # ... rising to this (9 of 72) where chance reaches dense_chance
     grid_bands: int = 6  # equal-area grid: bands uniform in y = sin(latitude), 2 x as many sectors (72 cells)
     seed: int = 0
+    # the essential solver of relative_pose: the 5-point one finds poses at lower inlier ratios (a weak sparse
+    # pair), but on a dense matcher's locally coherent false matches it also fits far larger patches than the
+    # 8-point one, which the dense thresholds above were chosen with (bench verify, EDM: 26 of 143 unrelated
+    # pairs accepted with it, 1 with the 8-point solver)
+    sparse_solver: str = "five-point"
+    dense_solver: str = "eight-point"
 
 
 @dataclass
@@ -84,21 +90,29 @@ def sphere_coverage(bearings: np.ndarray, bands: int = 6) -> float:
 
 
 def chance_inliers(bearings_a: np.ndarray, bearings_b: np.ndarray, max_error_deg: float, rotation_only: bool,
-                   trials: int = 3, iterations: int = 1000, seed: int = 0) -> int:
-    """The most inliers the solver's RANSAC (essential, or rotation-only) finds on ``trials`` shufflings of B's
-    bearings against A's: what the threshold gives by chance."""
+                   trials: int = 3, iterations: int = 1000, seed: int = 0, solver: str = "five-point") -> int:
+    """The most inliers the solver's RANSAC (rotation-only, or the essential model's ``solver``, as in
+    :func:`relative_pose`) finds on ``trials`` shufflings of B's bearings against A's: what the threshold gives by
+    chance. The stronger the solver, the more it finds by chance too (the 5-point one about twice the 8-point's
+    on a hundred matches), so the null must use the solver the pose came from."""
     ba, va = _unit_rows(np.asarray(bearings_a, dtype=np.float64).reshape(-1, 3))
     bb, vb = _unit_rows(np.asarray(bearings_b, dtype=np.float64).reshape(-1, 3))
     ba, bb = ba[va & vb], bb[va & vb]
     size = 2 if rotation_only else 8
     if len(ba) <= size:
         return 0
-    fit, residual = (kabsch, _rotation_sin2) if rotation_only else (eight_point, _epipolar_sin2)
-    thr2 = math.sin(math.radians(max_error_deg)) ** 2
+    thr = math.radians(max_error_deg)
+    thr2 = math.sin(thr) ** 2
     rng = np.random.default_rng(seed)
     best = 0
-    for _ in range(trials):
-        _, mask, _ = _ransac(fit, residual, ba, bb[rng.permutation(len(bb))], size, thr2, 0.9999, iterations, rng)
+    for trial in range(trials):
+        shuffled = bb[rng.permutation(len(bb))]
+        if rotation_only:
+            _, mask, _ = _ransac(kabsch, _rotation_sin2, ba, shuffled, 2, thr2, 0.9999, iterations, rng)
+        elif solver == "five-point":
+            _, _, mask = _five_point_ransac(ba, shuffled, thr, thr2, 0.9999, iterations, seed + trial)
+        else:
+            _, mask, _ = _ransac(eight_point, _epipolar_sin2, ba, shuffled, 8, thr2, 0.9999, iterations, rng)
         best = max(best, int(mask.sum()))
     return best
 
@@ -145,7 +159,7 @@ def verify_pose(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarr
 
     rotation_only = pose.status == "pure_rotation"
     chance = chance_inliers(bearings_a, bearings_b, max_error_deg, rotation_only, options.null_trials,
-                            options.null_iterations, options.seed)
+                            options.null_iterations, options.seed, pose.info.get("solver", "eight-point"))
     stats["chance_inliers"] = chance
     stats["lift"] = round(k / max(chance, 1), 2)
     ba, bb = np.asarray(bearings_a)[pose.inliers], np.asarray(bearings_b)[pose.inliers]
@@ -168,7 +182,8 @@ def verify_matches(bearings_a: np.ndarray, bearings_b: np.ndarray, scores: np.nd
     matches are, ``edm_sfm.matching.base.verify_traits(matcher)``). ``scores`` (the matcher's) are summarised in
     the statistics, and with ``probabilities`` they are match probabilities that the support test weighs."""
     options = options or VerifyOptions(min_inliers=min_inliers)
-    pose = relative_pose(bearings_a, bearings_b, max_error_deg=max_error_deg, min_inliers=options.min_inliers)
+    pose = relative_pose(bearings_a, bearings_b, max_error_deg=max_error_deg, min_inliers=options.min_inliers,
+                         solver=options.dense_solver if dense else options.sparse_solver)
     weights = scores if probabilities and scores is not None and len(scores) == len(bearings_a) else None
     verdict = verify_pose(pose, bearings_a, bearings_b, max_error_deg, options, dense, weights)
     if scores is not None and len(scores) and pose.num_inliers:

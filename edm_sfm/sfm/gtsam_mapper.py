@@ -270,8 +270,10 @@ def _drop_weak_images(tracks: Tracks, poses: Poses, minimum: int) -> Poses:
     return keep
 
 
-def _global_poses(database_path: Path, options: GtsamMapperOptions, stages: _Stages) -> tuple[ViewGraph, Poses]:
-    """View graph, rotation averaging and translation recovery: initial poses of the largest consistent component."""
+def _global_poses(database_path: Path, options: GtsamMapperOptions,
+                  stages: _Stages) -> tuple[ViewGraph, Poses, dict[int, np.ndarray]]:
+    """View graph, rotation averaging and translation recovery: initial poses of the largest consistent component,
+    and the averaged rotations (also of the images translation recovery then left out)."""
     graph = load_view_graph(database_path, options.min_inliers)
     loaded = len(graph.edges)
     removed = prune_by_cycles(graph, options.cycle_max_error_deg)
@@ -281,13 +283,13 @@ def _global_poses(database_path: Path, options: GtsamMapperOptions, stages: _Sta
     if len(graph.nodes()) < 2:
         stages.stop(f"no verified pair with at least {options.min_inliers} inliers" if not loaded else
                     "no verified pair is left after the rotation-cycle check")
-        return graph, {}
+        return graph, {}, {}
 
     rotations, rot_stats = rot.average_rotations(graph, options.rotation_max_residual_deg)
     stages.done("rotations", **rot_stats)
     if len(rotations) < 2:
         stages.stop("rotation averaging left no consistent pair (every pair disagrees with the others' rotations)")
-        return graph, {}
+        return graph, {}, {}
 
     centres, tr_stats = trans.recover_positions(graph, rotations, mfas=options.mfas)
     _register_pure_rotations(graph, centres, rotations)
@@ -298,7 +300,7 @@ def _global_poses(database_path: Path, options: GtsamMapperOptions, stages: _Sta
     if len(poses) < 2:
         stages.stop("no pair with a baseline (only pure rotations): camera positions cannot be recovered"
                     if not tr_stats["direction_edges"] else "translation averaging positioned fewer than 2 images")
-    return graph, poses
+    return graph, poses, rotations
 
 
 def _scaled_pose_graph(graph: ViewGraph, tracks: Tracks, poses: Poses, loss: str) -> tuple[Poses, dict]:
@@ -388,8 +390,7 @@ def _refine(graph: ViewGraph, poses: Poses, options: GtsamMapperOptions, stages:
 
 def _map(database_path: Path, options: GtsamMapperOptions, stages: _Stages) -> tuple[ViewGraph, Poses, Tracks | None]:
     """Global poses, bundle adjustment and resection rounds; fewer than 2 poses when no model can be built."""
-    graph, poses = _global_poses(database_path, options, stages)
-    averaged = {i: R for i, (R, _) in poses.items()}  # rotation averaging's, also of the images left out below
+    graph, poses, averaged = _global_poses(database_path, options, stages)
     tracks = None
     if len(poses) >= 2:
         tracks, poses = _refine(graph, poses, options, stages)
