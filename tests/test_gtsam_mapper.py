@@ -205,3 +205,18 @@ def test_symmetric_room_confusions_pass_two_view_checks_but_not_the_mapper(tmp_p
     rec, stats = run_gtsam_mapper(tmp_path / "database.db", None, progress=False)
     ev = evaluate_poses(bench.model_poses(rec), data["poses"])
     assert rec.num_reg_images() == spec.num_views and ev["max_position_error"] < 0.05
+
+
+def test_without_baseline_lengths_the_model_grows_from_the_best_pair(database, monkeypatch):
+    """No two pairs share tracks enough to give a length ratio (sparse matches on plain walls): instead of placing
+    every image by translation directions alone, the mapper keeps the best-supported pair and poses the others
+    against its points, round after round; all images come back accurate."""
+    from edm_sfm.sfm import scales
+
+    monkeypatch.setattr(scales, "length_ratios", lambda graph, tracks: [])
+    path, data = database
+    rec, stats = run_gtsam_mapper(path, None, GtsamMapperOptions(resection_rounds=8), progress=False)
+    assert stats["counts"]["pose_graph"]["positioned_from_lengths"] == 2 and "seed_pair" in stats["counts"]["pose_graph"]
+    assert rec is not None and rec.num_reg_images() == SPEC.num_views
+    ev = evaluate_poses(bench.model_poses(rec), data["poses"])
+    assert ev["max_position_error"] < 0.05 and ev["median_rotation_error_deg"] < 0.2

@@ -107,7 +107,7 @@ class GtsamMapperOptions:
     min_observations: int = 15  # images with fewer used observations are not registered
     # images left out, posed against the model's points (0: off), each round re-refined; the rounds stop when one
     # adds no image (images posed in one round give the next its 3D points, e.g. a room behind a doorway)
-    resection_rounds: int = 4
+    resection_rounds: int = 10
     resection: ResectionOptions = field(default_factory=ResectionOptions)
     scale_from: str | None = None
 
@@ -310,19 +310,36 @@ def _scaled_pose_graph(graph: ViewGraph, tracks: Tracks, poses: Poses, loss: str
     on the empty-home tours those were the ones placed metres off."""
     lengths = scales.solve_lengths(scales.length_ratios(graph, tracks))
     stats = {"edges_with_length": len(lengths)}
-    if not lengths:
-        return poses, stats
     rotations = {i: p[0] for i, p in poses.items()}
-    degree = Counter(n for e in lengths for n in e)  # the centres are solved from the best-connected image
-    centres = scales.centres_from_lengths(graph, rotations, lengths, degree.most_common(1)[0][0])
-    centres = {n: c for n, c in centres.items() if n in poses}
-    if len(centres) < 3:
-        return poses, stats
-    rotations, centres = trans.pose_graph(graph, {n: rotations[n] for n in centres}, centres, lengths, robust=loss)
+    centres = {}
+    if lengths:
+        degree = Counter(n for e in lengths for n in e)  # the centres are solved from the best-connected image
+        centres = scales.centres_from_lengths(graph, rotations, lengths, degree.most_common(1)[0][0])
+        centres = {n: c for n, c in centres.items() if n in poses}
+    if len(centres) >= 3:
+        rotations, centres = trans.pose_graph(graph, {n: rotations[n] for n in centres}, centres, lengths,
+                                              robust=loss)
+    else:  # no lengths to scale a third image: the best-supported pair alone, the rest by resection
+        centres = _seed_pair(graph, poses)
+        if not centres:  # no pair with a baseline (pure rotations only): nothing to scale
+            return poses, stats
+        stats["seed_pair"] = sorted(centres)
     tracks.active &= np.isin(tracks.image, list(centres))
     stats["positioned_from_lengths"] = len(centres)
     stats["left_to_resection"] = len(poses) - len(centres)
     return _poses(rotations, centres), stats
+
+
+def _seed_pair(graph: ViewGraph, poses: Poses) -> dict[int, np.ndarray]:
+    """The centres of the two images of the baseline edge with the most inliers, a unit length apart (a pair
+    has no scale to get wrong), as an incremental mapper starts; empty without such an edge."""
+    edges = [(edge.num_inliers, e) for e, edge in graph.edges.items()
+             if edge.has_baseline and e[0] in poses and e[1] in poses]
+    if not edges:
+        return {}
+    i, j = max(edges)[1]
+    direction = -poses[j][0].T @ graph.edges[(i, j)].translation  # world direction from centre i to centre j
+    return {i: np.zeros(3), j: direction / np.linalg.norm(direction)}
 
 
 def _with_sigma(bundle: BundleOptions, pixel_deg: float) -> BundleOptions:

@@ -157,6 +157,7 @@ def _pose(image: int, pixels: np.ndarray, points: np.ndarray, camera: pycolmap.C
     if len(pixels) >= options.min_inliers:
         estimation = pycolmap.AbsolutePoseEstimationOptions()
         estimation.ransac.max_error = options.max_error_px
+        estimation.ransac.random_seed = image  # deterministic, like the centre RANSAC
         result = pycolmap.estimate_and_refine_absolute_pose(pixels, points, camera, estimation)
         if result is not None:
             pose = result["cam_from_world"]
