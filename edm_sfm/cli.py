@@ -39,7 +39,7 @@ def _add_reconstruct(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mapper", choices=MAPPERS, default=defaults.mapper, help="pose solver (default %(default)s)")
     p.add_argument("--max-size", type=int, default=None, metavar="PX",
                    help="match at most this width in pixels (default: full resolution, the most accurate: on the "
-                        "2048-wide empty-home test tours 39 of 48 placed right against 28 at 1024, for about 3x the "
+                        "2048-wide empty-home test tours 44 of 48 placed right against 32 at 1024, for about 3x the "
                         "matching time); outputs stay full size")
     p.add_argument("--mask-nadir", type=float, default=None, metavar="DEG",
                    help="ignore the bottom DEG degrees around the nadir (tripod, photographer)")
