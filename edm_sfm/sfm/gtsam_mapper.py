@@ -3,7 +3,7 @@
 Stages (timed in the returned stats): view graph (min support, rotation-cycle pruning, largest component) ->
 rotation averaging (Shonan + robust refinement) -> translation directions (MFAS, TranslationRecovery) -> tracks
 (union-find) -> baseline lengths from the tracks and a robust Pose3 pose graph on them (images the lengths do
-not reach wait for resection) -> ray triangulation ->
+not reach wait for resection; with no lengths at all, the best pair alone seeds the model) -> ray triangulation ->
 bundle adjustment on bearings alternating with re-triangulation, track completion and outlier removal ->
 resection of the images left out (then the tracks and bundle adjustment again) -> gauge and metric scale ->
 a ``pycolmap.Reconstruction`` (EQUIRECTANGULAR cameras, trivial rigs and frames, points with tracks and colours).
@@ -307,7 +307,8 @@ def _scaled_pose_graph(graph: ViewGraph, tracks: Tracks, poses: Poses, loss: str
     """Baseline lengths from the tracks (:mod:`edm_sfm.sfm.scales`), centres solved from them, then the robust
     pose graph on those lengths. Images the lengths do not reach are left out (their tracks deactivated) for
     resection to pose against the 3D points: their translation-averaging centres rest on directions alone, and
-    on the empty-home tours those were the ones placed metres off."""
+    on the empty-home tours those were the ones placed metres off. Where the lengths reach fewer than 3 images,
+    the best-supported pair alone starts the model (:func:`_seed_pair`) and resection grows it."""
     lengths = scales.solve_lengths(scales.length_ratios(graph, tracks))
     stats = {"edges_with_length": len(lengths)}
     rotations = {i: p[0] for i, p in poses.items()}
