@@ -9,7 +9,7 @@ from edm_sfm.evaluation import camera_center
 from edm_sfm.sfm.resection import centre_from_rays, resect_missing
 from edm_sfm.sfm.tracks import build_tracks, filter_tracks, triangulate
 from edm_sfm.sfm.view_graph import keep_nodes, load_view_graph
-from edm_sfm.sphere import bearing_to_pixel, look_rotation
+from edm_sfm.sphere import look_rotation
 
 
 def _resect_first_image(tmp_path, shuffle: bool = False, keep: int | None = None, prior_error_deg: float | None = None):
@@ -82,7 +82,6 @@ def test_centre_from_rays_finds_the_centre_among_outliers():
     points = rng.uniform(-4, 4, (42, 3))
     rays = (points - centre) @ R.T
     rays[12:] = rng.normal(size=(30, 3))  # matches to the wrong points
-    pixels = bearing_to_pixel(rays / np.linalg.norm(rays, axis=1, keepdims=True), 2048, 1024)
-    found, mask = centre_from_rays(pixels, points, R, (2048, 1024), max_error_deg=0.5)
+    found, mask = centre_from_rays(rays / np.linalg.norm(rays, axis=1, keepdims=True), points, R, max_error_deg=0.5)
     assert np.linalg.norm(found - centre) < 1e-6
     assert mask[:12].all() and not mask[12:].any()

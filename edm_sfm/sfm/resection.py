@@ -86,14 +86,14 @@ def _agrees(edge, poses: Poses, max_error_deg: float) -> bool:
     return bool(norm > 0 and np.degrees(np.arccos(np.clip(edge.translation @ t / norm, -1, 1))) <= max_error_deg)
 
 
-def centre_from_rays(pixels: np.ndarray, points: np.ndarray, rotation: np.ndarray, size: tuple[int, int],
-                     max_error_deg: float, iterations: int = 200, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """The camera centre of an image whose rotation (cam_from_world) is known, from 2D-3D correspondences: each
-    pixel's ray, turned into the world, must pass through its point, so the centre is the point nearest to the
-    rays drawn back from the points (:func:`triangulate_rays`). 2-point RANSAC on the angular error, then a
-    refit on the inliers weighted by 1 / distance^2 (so the residual is an angle). Returns (centre (3,), inlier
-    mask); the mask is all False when no sample gives a centre."""
-    rays = sphere.pixel_to_bearing(pixels, *size) @ rotation  # R^T b: the rays in the world frame
+def centre_from_rays(bearings: np.ndarray, points: np.ndarray, rotation: np.ndarray, max_error_deg: float,
+                     iterations: int = 200, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The camera centre of an image whose rotation (cam_from_world) is known, from 2D-3D correspondences
+    (camera-frame bearings (N, 3), world points (N, 3)): each ray, turned into the world, must pass through its
+    point, so the centre is the point nearest to the rays drawn back from the points (:func:`triangulate_rays`).
+    2-point RANSAC on the angular error, then a refit on the inliers weighted by 1 / distance^2 (so the residual
+    is an angle). Returns (centre (3,), inlier mask); the mask is all False when no sample gives a centre."""
+    rays = bearings @ rotation  # R^T b: the rays in the world frame
     rng = np.random.default_rng(seed)
     n = len(points)
     best_centre, best = np.full(3, np.nan), np.zeros(n, bool)
@@ -129,13 +129,8 @@ def _angular_inliers(pose: tuple[np.ndarray, np.ndarray], rays: np.ndarray, poin
 
 def _candidate_rotations(image: int, full: ViewGraph, poses: Poses) -> list[np.ndarray]:
     """``image``'s rotation as each of its verified pairs with a posed image gives it."""
-    out = []
-    for (i, j), edge in full.edges.items():
-        if i == image and j in poses:
-            out.append(edge.rotation.T @ poses[j][0])  # R_j = R_ij R_i
-        elif j == image and i in poses:
-            out.append(edge.rotation @ poses[i][0])
-    return out
+    others = [j if i == image else i for i, j in full.edges if image in (i, j)]
+    return [full.relative_rotation(other, image) @ poses[other][0] for other in others if other in poses]
 
 
 def _pose(image: int, pixels: np.ndarray, points: np.ndarray, camera: pycolmap.Camera,
@@ -150,8 +145,7 @@ def _pose(image: int, pixels: np.ndarray, points: np.ndarray, camera: pycolmap.C
     rays = sphere.pixel_to_bearing(pixels, camera.width, camera.height)
     candidates = []
     for R in rotations + ([prior] if prior is not None else []):
-        centre, mask = centre_from_rays(pixels, points, R, (camera.width, camera.height), max_error_deg,
-                                        options.centre_iterations, seed=image)
+        centre, mask = centre_from_rays(rays, points, R, max_error_deg, options.centre_iterations, seed=image)
         if mask.sum() >= options.min_centre_inliers:
             candidates.append((R, -R @ centre))
     if len(pixels) >= options.min_inliers:
