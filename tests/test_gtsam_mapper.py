@@ -220,3 +220,15 @@ def test_without_baseline_lengths_the_model_grows_from_the_best_pair(database, m
     assert rec is not None and rec.num_reg_images() == SPEC.num_views
     ev = evaluate_poses(bench.model_poses(rec), data["poses"])
     assert ev["max_position_error"] < 0.05 and ev["median_rotation_error_deg"] < 0.2
+
+
+def test_each_stage_is_reported_once(database, capsys, caplog):
+    """With progress on, a stage is one line on stderr and not also a log record (it used to be both)."""
+    import logging
+
+    caplog.set_level(logging.INFO)
+    path, _ = database
+    run_gtsam_mapper(path, None, progress=True)
+    err = capsys.readouterr().err
+    logged = [r.getMessage() for r in caplog.records if "gtsam mapper: view_graph" in r.getMessage()]
+    assert err.count("gtsam mapper: view_graph") == 1 and not logged

@@ -129,9 +129,10 @@ class _Stages:
         if counts:
             self.counts[name] = counts
         text = ", ".join(f"{k}={v}" for k, v in counts.items())
-        log.info("gtsam mapper: %s %.2fs %s", name, self.timings[name], text)
-        if self.progress:
+        if self.progress:  # one line per stage: printed as progress, or else logged
             print(f"gtsam mapper: {name} ({self.timings[name]:.2f} s) {text}", file=sys.stderr)
+        else:
+            log.info("gtsam mapper: %s %.2fs %s", name, self.timings[name], text)
 
     def stats(self) -> dict:
         return {"timings_s": self.timings, "counts": self.counts}
