@@ -20,8 +20,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import direction_angle_deg, relative_pose, rotation_angle_deg
-from ..geometry.two_view import SOLVERS
+from ..geometry import SOLVERS, direction_angle_deg, relative_pose, rotation_angle_deg
 
 THRESHOLDS = (5.0, 10.0, 20.0)
 FAILURE_DEG = 90.0

@@ -7,6 +7,7 @@ from edm_sfm.geometry.triangulation import (
     triangulation_angle_deg,
 )
 from edm_sfm.geometry.two_view import (
+    SOLVERS,
     RelativePose,
     choose_by_cheirality,
     decompose_essential,
@@ -22,6 +23,7 @@ from edm_sfm.geometry.two_view import (
 )
 
 __all__ = [
+    "SOLVERS",
     "RelativePose",
     "choose_by_cheirality",
     "decompose_essential",

@@ -105,10 +105,14 @@ def centre_from_rays(bearings: np.ndarray, points: np.ndarray, rotation: np.ndar
     def inliers(centre: np.ndarray) -> np.ndarray:
         return np.degrees(sphere.angle_between(points - centre, rays)) < max_error_deg
 
-    for centre in centres[np.isfinite(centres).all(axis=1)]:
-        mask = inliers(centre)
-        if mask.sum() > best.sum():
-            best_centre, best = centre, mask
+    centres = centres[np.isfinite(centres).all(axis=1)]
+    if len(centres):  # hypotheses scored in blocks of 32 (bounded memory); the first with the most inliers wins
+        counts = np.concatenate([
+            (np.degrees(sphere.angle_between(points[None] - block[:, None], rays[None])) < max_error_deg).sum(1)
+            for block in np.array_split(centres, -(-len(centres) // 32))])
+        k = int(np.argmax(counts))
+        if counts[k] > 0:
+            best_centre, best = centres[k], inliers(centres[k])
     for _ in range(3):
         if best.sum() < 2:
             break
@@ -144,7 +148,11 @@ def _pose(image: int, pixels: np.ndarray, points: np.ndarray, camera: pycolmap.C
     max_error_deg = options.max_error_px * pixel_deg
     rays = sphere.pixel_to_bearing(pixels, camera.width, camera.height)
     candidates = []
-    for R in rotations + ([prior] if prior is not None else []):
+
+    def near_prior(R: np.ndarray) -> bool:
+        return prior is None or rotation_angle_deg(R, prior) <= options.max_prior_deg
+
+    for R in [R for R in rotations + ([prior] if prior is not None else []) if near_prior(R)]:
         centre, mask = centre_from_rays(rays, points, R, max_error_deg, options.centre_iterations, seed=image)
         if mask.sum() >= options.min_centre_inliers:
             candidates.append((R, -R @ centre))
@@ -155,18 +163,18 @@ def _pose(image: int, pixels: np.ndarray, points: np.ndarray, camera: pycolmap.C
         result = pycolmap.estimate_and_refine_absolute_pose(pixels, points, camera, estimation)
         if result is not None:
             pose = result["cam_from_world"]
-            candidates.append((np.asarray(pose.rotation.matrix()), np.asarray(pose.translation)))
-    if prior is not None:
-        candidates = [c for c in candidates if rotation_angle_deg(c[0], prior) <= options.max_prior_deg]
-    counts = [int(_angular_inliers(c, rays, points, max_error_deg).sum()) for c in candidates]
+            free = (np.asarray(pose.rotation.matrix()), np.asarray(pose.translation))
+            if near_prior(free[0]):
+                candidates.append(free)
+    masks = [_angular_inliers(c, rays, points, max_error_deg) for c in candidates]
+    counts = [int(m.sum()) for m in masks]
     # without a prior, the rotation is one more thing to fit, and a wrong pair's matches can support a wrong one:
     # every candidate must then pass the free pose's bar
     needed = options.min_centre_inliers if prior is not None else max(options.min_inliers,
                                                                        options.min_inlier_ratio * len(pixels))
     if not counts or max(counts) < needed:
         return None
-    best = candidates[int(np.argmax(counts))]
-    mask = _angular_inliers(best, rays, points, max_error_deg)
+    best, mask = candidates[int(np.argmax(counts))], masks[int(np.argmax(counts))]
     refined = pycolmap.refine_absolute_pose(pycolmap.Rigid3d(pycolmap.Rotation3d(best[0]), best[1]), pixels, points,
                                             mask, camera)
     if refined is not None:
