@@ -83,17 +83,17 @@ def _add_weights(p: argparse.ArgumentParser, refine: bool = True) -> None:
 
 def _add_aliked(p: argparse.ArgumentParser) -> None:
     p.add_argument("--projection", choices=("erp", "cube"), default="erp",
-                   help="aliked: detect on the ERP itself (padded across the seam) or on six perspective views of "
+                   help="aliked / disk: detect on the ERP itself (padded across the seam) or on six perspective views of "
                    "100 degrees (cube) (default %(default)s: the better on the empty-home benchmark)")
     p.add_argument("--max-keypoints", type=int, default=4096, metavar="N",
-                   help="aliked: keypoints per panorama (default %(default)s)")
-    p.add_argument("--device", default="auto", help="edm / aliked: torch device, e.g. cpu or cuda (default: "
+                   help="aliked / disk: keypoints per panorama (default %(default)s)")
+    p.add_argument("--device", default="auto", help="edm / aliked / disk: torch device, e.g. cpu or cuda (default: "
                    "cuda when there is one)")
 
 
 def _matcher_options(args: argparse.Namespace, matcher: str = "edm") -> dict:
     """The options of ``load_matcher(matcher, ...)`` given on the command line."""
-    if matcher == "aliked":
+    if matcher in ("aliked", "disk"):
         if args.max_keypoints < 1:
             raise InputError(f"--max-keypoints {args.max_keypoints}: must be at least 1")
         return {"projection": args.projection, "max_keypoints": args.max_keypoints, "device": args.device}

@@ -108,7 +108,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--work", type=Path, required=True, help="folder for the databases (re-used by later runs)")
     p.add_argument("--matchers", nargs="+", default=[",".join(MATCHERS)], metavar="M",
                    help="matcher names, comma-separated, and / or specs NAME:KEY=VALUE,... "
-                        f"(e.g. --matchers sift,aliked aliked:detection_threshold=0.1) (default {','.join(MATCHERS)})")
+                        "(e.g. --matchers sift,aliked aliked:detection_threshold=0.1) "
+                        f"(default {','.join(MATCHERS)}; also aliked, disk)")
     p.add_argument("--max-error-px", type=float, default=ReconstructOptions.max_error_px,
                    help="two-view inlier threshold in pixels at the matching resolution (default %(default)s)")
     p.add_argument("--mappers", default=",".join(MAPPERS), help="comma-separated (default %(default)s)")

@@ -246,7 +246,7 @@ def _build_one(name: str, options: dict, weights: str | None, device: str):
         from ..matching.edm import load_edm_matcher
 
         return load_edm_matcher(weights, **{"device": device, **({"refine": 0} if name == "edm-raw" else {}), **options})
-    if name == "aliked":
+    if name in ("aliked", "disk"):
         return load_matcher(name, **{"device": device, **options})
     return load_matcher(name, **options)
 
@@ -259,7 +259,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                               description=__doc__.split("\n\n")[0])
     p.add_argument("dataset", type=Path, help="a scene folder or a root of scene folders")
     p.add_argument("--matcher", nargs="+", default=["sift"], help="matchers to compare: sift, edm, edm-raw (EDM without "
-                   "its photometric match refinement), aliked (ALIKED + LightGlue); options as NAME:KEY=VALUE,... "
+                   "its photometric match refinement), aliked / disk (ALIKED / DISK + LightGlue); "
+                   "options as NAME:KEY=VALUE,... "
                    "e.g. aliked:projection=cube (default: sift)")
     p.add_argument("--weights", default=None, help="EDM weights for --matcher edm (safetensors, or a TorchScript release)")
     p.add_argument("--official", default=None, metavar="MODEL_PT", help="also benchmark the authors' TorchScript release")

@@ -12,12 +12,11 @@ Coordinates: :meth:`Aliked.detect` returns keypoints in pixels with pixel centre
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .keypoints import Keypoints, strongest
 from .weights import load_state_dict
 
 # name: (c1, c2, c3, c4 = dim, descriptor kernel K, sample positions M)
@@ -142,15 +141,6 @@ def _nms(scores: torch.Tensor, radius: int) -> torch.Tensor:
     return torch.where(keep, scores, zeros)
 
 
-@dataclass
-class Keypoints:
-    """One image's keypoints (N,2) in pixels (centres at +0.5), descriptors (N,D) and scores (N,)."""
-
-    points: torch.Tensor
-    descriptors: torch.Tensor
-    scores: torch.Tensor
-
-
 class Aliked(nn.Module):
     """``Aliked("aliked-n16")``: the network with the wheel's weights, in eval mode."""
 
@@ -218,10 +208,7 @@ class Aliked(nn.Module):
         nms[:r], nms[-r:], nms[:, :r], nms[:, -r:] = 0, 0, 0, 0
         if valid is not None:
             nms = torch.where(valid, nms, torch.zeros_like(nms))
-        flat = nms.reshape(-1)
-        index = torch.nonzero(flat > threshold)[:, 0]
-        if len(index) > max_keypoints:
-            index = index[flat[index].topk(max_keypoints).indices]
+        index = strongest(nms, nms > 0, threshold, max_keypoints)
         points, values = self._refine(scores, index, w)
         descriptors = self.desc_head(features[0], points) if len(points) else features.new_zeros((0, features.shape[1]))
         return Keypoints(points + 0.5, descriptors, values)

@@ -1,5 +1,5 @@
 """LightGlue (Lindenberger et al., 2023): attention over two sets of keypoints, here written for edm-sfm so
-that it loads the authors' real-image weights (``aliked_lightglue``).
+that it loads the authors' real-image weights (``aliked_lightglue``, ``disk_lightglue``).
 
 Each layer is self-attention within an image (rotary encoding of keypoint positions) followed by
 cross-attention between the images; an assignment layer scores every keypoint pair by a double softmax of
@@ -108,7 +108,8 @@ class MatchAssignment(nn.Module):
 
 
 class LightGlue(nn.Module):
-    """``LightGlue("aliked")``: the matcher trained for ALIKED descriptors (128-d), in eval mode."""
+    """``LightGlue("aliked")`` or ``LightGlue("disk")``: the matcher trained for that detector's descriptors
+    (128-d), in eval mode."""
 
     input_dims = {"aliked": 128, "disk": 128}
 
@@ -125,7 +126,9 @@ class LightGlue(nn.Module):
         for i in range(layers):  # older files name the blocks self_attn.i / cross_attn.i
             state = {k.replace(f"self_attn.{i}.", f"transformers.{i}.self_attn.")
                       .replace(f"cross_attn.{i}.", f"transformers.{i}.cross_attn."): v for k, v in state.items()}
-        state = {k.replace(".token.", "."): v for k, v in state.items() if k != "confidence_thresholds"}
+        # older files also hold an unused scale per assignment layer (log_assignment.i.r, all 1)
+        unused = {k for k in state if k == "confidence_thresholds" or k.startswith("log_assignment.") and k.endswith(".r")}
+        state = {k.replace(".token.", "."): v for k, v in state.items() if k not in unused}
         self.load_state_dict(state)
         self.eval()
 
