@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from edm_sfm.geometry import rotation_from_axis_angle
-from edm_sfm.geometry.verify import VerifyOptions, failure_kind, sphere_coverage, verify_matches
+from edm_sfm.geometry import relative_pose, rotation_from_axis_angle
+from edm_sfm.geometry.verify import (VerifyOptions, chance_bound, chance_inliers, failure_kind, rejecting_chance,
+                                    required_lift, sphere_coverage, verify_matches, verify_pose)
 
 POLYHAVEN = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "polyhaven_indoor"
 if not POLYHAVEN.is_dir():
@@ -100,6 +101,49 @@ def test_geometry_on_a_small_patch_fails_on_coverage():
     assert not verdict.accepted and verdict.reason.startswith("failed: "), verdict.reason
     _, verdict = verify_matches(ba, bb, None, max_error_deg=0.7, options=VerifyOptions(sparse_lift=1.0))
     assert not verdict.accepted and "of the sphere" in verdict.reason, verdict.reason
+
+
+@pytest.mark.parametrize("dense", [False, True])
+def test_the_null_stops_where_the_verdict_is_known(dense):
+    """rejecting_chance is the exact edge of the chance test (every count from it on fails, none below), and a
+    null that stops there gives the verdict the full null gives."""
+    options = VerifyOptions()
+    for k in (15, 16, 40, 151, 400):
+        edge = rejecting_chance(k, options, dense)
+        for c in range(0, k + 2):
+            assert (k < required_lift(c, options, dense) * max(c, 1)) == (c >= edge), (k, c)
+    options, rng, seen = VerifyOptions(min_inliers=3), np.random.default_rng(8), set()
+    random = (_unit(rng.normal(size=(3000, 3))), _unit(rng.normal(size=(3000, 3))))
+    for (ba, bb), threshold in ((_room_pair(150, 0.6, rng), 0.7), (_room_pair(150, 0.8, rng), 0.7), (random, 10.0)):
+        solver = options.dense_solver if dense else options.sparse_solver
+        pose = relative_pose(ba, bb, max_error_deg=threshold, min_inliers=1, solver=solver)
+        verdict = verify_pose(pose, ba, bb, threshold, options, dense)
+        assert pose.num_inliers >= options.min_inliers
+        full = chance_inliers(ba, bb, threshold, pose.status == "pure_rotation", options.null_trials,
+                              options.null_iterations, options.seed, solver)
+        passes_chance = pose.num_inliers >= required_lift(full, options, dense) * max(full, 1)
+        assert (verdict.accepted or "not above chance" not in verdict.reason) if passes_chance else not verdict.accepted
+        assert verdict.stats.get("chance_inliers", full) <= full
+        seen.add(passes_chance)
+    assert seen == {True, False}  # both sides of the edge were tried
+
+
+def test_the_shuffled_null_stays_under_the_chance_bound_and_a_far_stronger_pose_skips_it():
+    """The null a sparse pose may skip: on shuffled matches of rooms (40 to 3000 matches, two thresholds) the
+    5-point RANSAC collects less than 2.5x chance_bound; a pose above null_skip x sparse_lift x the bound is
+    accepted without running it, a weaker one runs it."""
+    rng = np.random.default_rng(9)
+    for n in (40, 150, 600, 3000):
+        ba, bb = _room_pair(n, 0.3, rng)
+        for threshold in (0.35, 0.7):
+            assert chance_inliers(ba, bb, threshold, False) < 2.5 * chance_bound(n, threshold), (n, threshold)
+    ba, bb = _room_pair(800, 0.5, rng)
+    pose, strong = verify_matches(ba, bb, None, max_error_deg=0.7)
+    assert strong.accepted and "chance_inliers" not in strong.stats and "chance bound" in strong.reason
+    assert pose.num_inliers >= 2.0 * 4.0 * strong.stats["chance_bound"]
+    ba, bb = _room_pair(120, 0.7, rng)
+    _, weak = verify_matches(ba, bb, None, max_error_deg=0.7)
+    assert "chance_inliers" in weak.stats
 
 
 def test_failure_kind_drops_the_numbers():

@@ -22,6 +22,16 @@ test that fails names the reason:
    coarse grid; for a dense matcher rising to ``dense_coverage`` where chance is large, as above), so a pose
    fitted to a patch of coincidental matches (or to a cluster at the epipoles) fails.
 
+The null is the costly part (a 5-point RANSAC per shuffle: most of SIFT's matching time), so what cannot change
+the verdict is skipped: a sparse matcher's spread, whose bar does not depend on chance, is tested before it;
+the shuffles stop at the first one that already fails the pose (then ``chance_inliers`` is a lower bound);
+and a sparse pose far above any chance count skips the null altogether. A model fitted to shuffled matches
+holds its own sample (5) and the matches that fall in its threshold band by chance (the band is
+``sin(threshold)`` of the sphere), and RANSAC's choice of the best of many models adds to that: on the 300
+posed pairs of ``edm-sfm bench sift``'s six textureless tours the null stayed below 2.5x ``5 + n sin(threshold)``
+(median 1.4x). A pose with ``null_skip`` times that count, times ``sparse_lift``, passes the chance test
+without it (``stats["chance_bound"]`` instead of ``chance_inliers``).
+
 The thresholds were chosen on ``edm-sfm bench verify`` (SIFT and EDM; rendered walk-throughs, Replica and CC0
 panoramas), the same pairs its figures are measured on: there is no held-out set yet.
 
@@ -54,6 +64,7 @@ class VerifyOptions:
     dense_chance: int = 50
     null_trials: int = 3  # shuffles
     null_iterations: int = 1000  # RANSAC hypotheses per shuffle
+    null_skip: float = 4.0  # a sparse pose with sparse_lift x this x (5 + n sin(threshold)) inliers skips the null
     min_coverage: float = 0.09  # fraction of the sphere's cells holding an inlier, in each image (7 of 72) ...
     dense_coverage: float = 0.12  # ... rising to this (9 of 72) where chance reaches dense_chance
     grid_bands: int = 6  # equal-area grid: bands uniform in y = sin(latitude), 2 x as many sectors (72 cells)
@@ -90,11 +101,13 @@ def sphere_coverage(bearings: np.ndarray, bands: int = 6) -> float:
 
 
 def chance_inliers(bearings_a: np.ndarray, bearings_b: np.ndarray, max_error_deg: float, rotation_only: bool,
-                   trials: int = 3, iterations: int = 1000, seed: int = 0, solver: str = "five-point") -> int:
+                   trials: int = 3, iterations: int = 1000, seed: int = 0, solver: str = "five-point",
+                   stop_at: int | None = None) -> int:
     """The most inliers the solver's RANSAC (rotation-only, or the essential model's ``solver``, as in
     :func:`relative_pose`) finds on ``trials`` shufflings of B's bearings against A's: what the threshold gives by
     chance. The stronger the solver, the more it finds by chance too (the 5-point one about twice the 8-point's
-    on a hundred matches), so the null must use the solver the pose came from."""
+    on a hundred matches), so the null must use the solver the pose came from. ``stop_at``: return as soon as
+    a shuffling reaches this many (the verdict is known: the maximum only grows)."""
     ba, va = _unit_rows(np.asarray(bearings_a, dtype=np.float64).reshape(-1, 3))
     bb, vb = _unit_rows(np.asarray(bearings_b, dtype=np.float64).reshape(-1, 3))
     ba, bb = ba[va & vb], bb[va & vb]
@@ -114,7 +127,15 @@ def chance_inliers(bearings_a: np.ndarray, bearings_b: np.ndarray, max_error_deg
         else:
             _, mask, _ = _ransac(eight_point, _epipolar_sin2, ba, shuffled, 8, thr2, 0.9999, iterations, rng)
         best = max(best, int(mask.sum()))
+        if stop_at is not None and best >= stop_at:
+            break
     return best
+
+
+def chance_bound(matches: int, max_error_deg: float, sample: int = 5) -> float:
+    """``sample + matches sin(threshold)``: a model's own sample and the matches that fall in its threshold band
+    by chance; the shuffled null of :func:`chance_inliers` stays below 2.5x this (see the module docstring)."""
+    return sample + matches * math.sin(math.radians(max_error_deg))
 
 
 def _dense_share(chance: int, options: VerifyOptions) -> float:
@@ -128,6 +149,12 @@ def required_lift(chance: int, options: VerifyOptions, dense: bool = True) -> fl
     if not dense:
         return options.sparse_lift
     return options.min_lift + (options.dense_lift - options.min_lift) * _dense_share(chance, options)
+
+
+def rejecting_chance(inliers: int, options: VerifyOptions, dense: bool = True) -> int:
+    """The fewest chance inliers at which a pose with ``inliers`` fails the chance test (``inliers`` below
+    :func:`required_lift` times them; the lift never falls as chance grows, so every larger count fails too)."""
+    return next((c for c in range(1, inliers + 1) if inliers < required_lift(c, options, dense) * c), inliers + 1)
 
 
 def required_coverage(chance: int, options: VerifyOptions, dense: bool = True) -> float:
@@ -157,18 +184,29 @@ def verify_pose(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarr
             return Verdict(False, "failed", f"failed: {k} inliers worth {evidence:.1f} sure matches, fewer than "
                            f"{options.min_inliers}", stats)
 
-    rotation_only = pose.status == "pure_rotation"
-    chance = chance_inliers(bearings_a, bearings_b, max_error_deg, rotation_only, options.null_trials,
-                            options.null_iterations, options.seed, pose.info.get("solver", "eight-point"))
-    stats["chance_inliers"] = chance
-    stats["lift"] = round(k / max(chance, 1), 2)
     ba, bb = np.asarray(bearings_a)[pose.inliers], np.asarray(bearings_b)[pose.inliers]
     coverage = min(sphere_coverage(ba, options.grid_bands), sphere_coverage(bb, options.grid_bands))
     stats["coverage"] = round(coverage, 4)
+    if not dense:
+        if coverage < options.min_coverage:  # a sparse matcher's bar does not depend on chance
+            return Verdict(False, "failed", f"failed: inliers cover {100 * coverage:.0f} % of the sphere", stats)
+        bound = chance_bound(n, max_error_deg)
+        if k >= options.sparse_lift * options.null_skip * bound:
+            stats["chance_bound"], stats["lift"] = round(bound, 1), round(k / bound, 2)
+            return Verdict(True, pose.status, f"{pose.status}: {k} inliers ({100 * k / max(n, 1):.0f} %, "
+                           f"{stats['lift']:.0f}x the chance bound), covering {100 * coverage:.0f} % of the sphere",
+                           stats)
+
+    # the null stops at the first shuffling that already fails the pose: the same verdict, sooner
+    chance = chance_inliers(bearings_a, bearings_b, max_error_deg, pose.status == "pure_rotation", options.null_trials,
+                            options.null_iterations, options.seed, pose.info.get("solver", "eight-point"),
+                            stop_at=rejecting_chance(k, options, dense))
+    stats["chance_inliers"] = chance
+    stats["lift"] = round(k / max(chance, 1), 2)
     lift = required_lift(chance, options, dense)
     if k < lift * max(chance, 1):
-        return Verdict(False, "failed", f"failed: {k} inliers not above chance ({chance} for shuffled matches, "
-                       f"{lift:.1f}x needed)", stats)
+        return Verdict(False, "failed", f"failed: {k} inliers not above chance ({chance} or more for shuffled "
+                       f"matches, {lift:.1f}x needed)", stats)
     if coverage < required_coverage(chance, options, dense):
         return Verdict(False, "failed", f"failed: inliers cover {100 * coverage:.0f} % of the sphere", stats)
     return Verdict(True, pose.status, f"{pose.status}: {k} inliers ({100 * k / max(n, 1):.0f} %, {stats['lift']:.0f}x "
