@@ -301,17 +301,22 @@ def refine_pose(R0, t0, ba, bb, scale: float, iterations: int = 30):
     B = _tangent_pair(t0)
 
     def pose(x):
-        t = t0 + B @ x[3:]
-        return rotation_from_axis_angle(x[:3]) @ R0, t / np.linalg.norm(t)
+        """Parameters (..., 5) -> rotations (..., 3, 3) and unit translations (..., 3)."""
+        t = t0 + x[..., 3:] @ B.T
+        return rotation_from_axis_angle(x[..., :3]) @ R0, t / np.linalg.norm(t, axis=-1, keepdims=True)
 
     baT, bbT = ba.T, bb.T
 
     def residuals(x):
-        E = essential_from_pose(*pose(x))
-        nb, na = E @ baT, E.T @ bbT  # normals of the epipolar planes of b_b and b_a
+        """Parameters (..., 5) -> residuals (..., 2N): one batched evaluation for all of a Jacobian's steps."""
+        R, t = pose(x)
+        tx = np.zeros(t.shape + (3,))
+        tx[..., 0, 1], tx[..., 0, 2], tx[..., 1, 2] = -t[..., 2], t[..., 1], -t[..., 0]
+        E = (tx - np.swapaxes(tx, -1, -2)) @ R  # [t]x R
+        nb, na = E @ baT, np.swapaxes(E, -1, -2) @ bbT  # normals of the epipolar planes of b_b and b_a
         num = _dot3(nb, bbT)
         return np.concatenate([num / np.sqrt(np.maximum(_dot3(nb, nb), 1e-24)),
-                               num / np.sqrt(np.maximum(_dot3(na, na), 1e-24))])
+                               num / np.sqrt(np.maximum(_dot3(na, na), 1e-24))], axis=-1)
 
     def robust(r):
         return float(np.sum(np.log1p(np.square(r / scale))))
@@ -320,7 +325,8 @@ def refine_pose(R0, t0, ba, bb, scale: float, iterations: int = 30):
     r = residuals(x)
     cost = robust(r)
     for _ in range(iterations):
-        J = np.stack([(residuals(x + h * e) - residuals(x - h * e)) / (2 * h) for e in np.eye(5)], axis=1)
+        steps = residuals(x + h * np.concatenate([np.eye(5), -np.eye(5)]))  # central differences, (10, 2N)
+        J = ((steps[:5] - steps[5:]) / (2 * h)).T
         w = 1.0 / (1.0 + np.square(r / scale))
         H = J.T @ (w[:, None] * J)
         g = J.T @ (w * r)
