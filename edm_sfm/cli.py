@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 import sys
 from pathlib import Path
 
@@ -51,17 +52,21 @@ def _add_reconstruct(sub: argparse._SubParsersAction) -> None:
                    "(at least 4) and written to OUT/masks/camera_fixed.png, its extent to report.json")
     p.add_argument("--pairs", choices=("exhaustive", "sequential"), default=defaults.pairs,
                    help="which pairs to match (default %(default)s)")
-    p.add_argument("--window", type=int, default=defaults.window,
-                   help="with --pairs sequential: match frames at most this far apart (default %(default)s)")
+    p.add_argument("--window", type=int, default=None,
+                   help=f"with --pairs sequential: match frames at most this far apart (default {defaults.window})")
     p.add_argument("--cell-size", type=float, default=defaults.cell_size, metavar="PX",
                    help="merge match locations within cells of this size into one keypoint (default %(default)s)")
     p.add_argument("--max-error", type=float, default=defaults.max_error_px, metavar="PX",
                    help="two-view inlier threshold in pixels at matching resolution (default %(default)s)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="OUT was matched with other settings (matcher, size, threshold, masks): delete its matches "
+                   "and dense outputs and match again (without it such a re-run stops with the differences)")
     p.add_argument("--scale-from", default=None, metavar="SPEC",
                    help="with --mapper gtsam: metric scale from camera-height=1.6 (metres above the floor) or "
                    "distance=NAME_A,NAME_B,METRES (default: median neighbour baseline = 1)")
-    p.add_argument("--pose-graph-loss", choices=POSE_GRAPH_LOSSES, default=defaults.pose_graph_loss,
-                   help="with --mapper gtsam: robust loss of the pose graph; gnc (graduated non-convexity, truncated "
+    p.add_argument("--pose-graph-loss", choices=POSE_GRAPH_LOSSES, default=None,
+                   help=f"with --mapper gtsam: robust loss of the pose graph (default {defaults.pose_graph_loss}); "
+                   "gnc (graduated non-convexity, truncated "
                    "least squares) ignores wrong pairs outright where many are wrong (default %(default)s)")
     _add_weights(p)
     _add_aliked(p)
@@ -109,22 +114,26 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     from .dense.pipeline import DenseOptions
     from .sfm.pipeline import ReconstructOptions, reconstruct
 
+    if args.window is not None and args.pairs != "sequential":
+        raise InputError(f"--window {args.window}: only with --pairs sequential")
+    for flag, value in (("--scale-from", args.scale_from), ("--pose-graph-loss", args.pose_graph_loss)):
+        if value is not None and args.mapper != "gtsam":
+            raise InputError(f"{flag} {value}: only with --mapper gtsam (not {args.mapper})")
+    given = {"window": args.window, "pose_graph_loss": args.pose_graph_loss}
     options = ReconstructOptions(
         matcher=args.matcher, mapper=args.mapper, max_size=args.max_size, mask_dir=args.masks,
-        mask_nadir=args.mask_nadir, pairs=args.pairs, window=args.window, cell_size=args.cell_size,
-        auto_mask=args.auto_mask,
-        max_error_px=args.max_error, scale_from=args.scale_from, pose_graph_loss=args.pose_graph_loss,
-        matcher_options=_matcher_options(args, args.matcher),
+        mask_nadir=args.mask_nadir, pairs=args.pairs, cell_size=args.cell_size, auto_mask=args.auto_mask,
+        max_error_px=args.max_error, scale_from=args.scale_from, matcher_options=_matcher_options(args, args.matcher),
+        **{k: v for k, v in given.items() if v is not None},
     )
-    report = reconstruct(args.images, args.out, options, progress=not args.quiet)
+    report = reconstruct(args.images, args.out, options, progress=not args.quiet, overwrite=args.overwrite)
     if not report["registered"]:
         pairs = report["pairs"]
         print(f"edm-sfm: no model: {report.get('no_model_reason', 'no panorama registered')} ({pairs['ok'] + pairs['pure_rotation']} of "
               f"{pairs['selected']} pairs verified; see {args.out}/report.json)", file=sys.stderr)
         return 1
-    if not args.quiet:
-        print(f"registered {report['registered']}/{report['images']} panoramas, {report['points3D']} points "
-              f"-> {args.out}/sparse/0, {args.out}/points.ply, {args.out}/report.json")
+    print(f"registered {report['registered']}/{report['images']} panoramas, {report['points3D']} points "
+          f"-> {args.out}/sparse/0, {args.out}/points.ply, {args.out}/report.json")  # the result: also with -q
     if args.dense and report["registered"]:
         _run_dense(args.out, args.images, args, DenseOptions())
     return 0 if report["registered"] else 1
@@ -195,6 +204,12 @@ def _cmd_match(args: argparse.Namespace) -> int:
     from .matching.base import verify_traits
     from .viz import draw_matches, write_rgb
 
+    if args.out.suffix.lower() not in (".png", ".jpg", ".jpeg"):
+        raise InputError(f"--out {args.out}: the picture must be .png, .jpg or .jpeg")
+    if not args.out.parent.is_dir():
+        raise InputError(f"--out {args.out}: no folder {args.out.parent}")
+    if args.max_size is not None and args.max_size < 64:
+        raise InputError(f"--max-size {args.max_size}: must be at least 64 pixels")
     rgb_a, rgb_b = read_rgb(args.a, args.max_size), read_rgb(args.b, args.max_size)
     matcher = load_matcher(args.matcher, **_matcher_options(args, args.matcher))
     matches = matcher.match(rgb_a, rgb_b)
@@ -286,6 +301,10 @@ def _quiet_colmap(verbose: bool) -> None:
     pycolmap.logging.minloglevel = 0 if verbose else 1
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -295,6 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     level = logging.DEBUG if args.verbose else logging.ERROR if args.quiet else logging.INFO
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     _quiet_colmap(verbose=args.verbose)
+    signal.signal(signal.SIGTERM, _interrupt)  # a kill (SIGTERM) stops like Ctrl-C: locks released, resumable
     try:
         return args.func(args)
     except InputError as error:

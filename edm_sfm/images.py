@@ -116,14 +116,18 @@ def nadir_mask(width: int, height: int, degrees: float) -> np.ndarray:
 def load_mask(mask_dir: str | Path, image: ImageInfo) -> np.ndarray | None:
     """Bool mask (True = use) for ``image`` from ``mask_dir``, COLMAP style: ``<name>.png`` or ``<stem>.png``.
 
-    Non-zero pixels are kept. Returns None when the folder has no mask for this image.
+    Non-zero pixels are kept; a mask at another resolution is resized. Returns None when the folder has no mask
+    for this image; InputError for a mask that is not 2:1 like its panorama.
     """
     mask_dir = Path(mask_dir)
     for candidate in (mask_dir / f"{image.name}.png", mask_dir / f"{Path(image.name).stem}.png"):
         if candidate.is_file():
             mask = _decode(candidate)
             mask = mask if mask.ndim == 2 else mask.max(axis=2)
-            if mask.shape != (image.height, image.width):
+            if mask.shape[1] * image.height != mask.shape[0] * image.width:
+                raise InputError(f"mask {candidate} is {mask.shape[1]}x{mask.shape[0]}, its panorama {image.name} "
+                                 f"{image.width}x{image.height}: a mask needs its panorama's shape (2:1)")
+            if mask.shape != (image.height, image.width):  # another resolution of the same shape
                 mask = cv2.resize(mask, (image.width, image.height), interpolation=cv2.INTER_NEAREST)
             return mask > 0
     return None

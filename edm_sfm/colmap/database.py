@@ -13,12 +13,15 @@ whatever order you write, reading in any order gives matches and poses in *that*
 from __future__ import annotations
 
 import os
+import sqlite3
+from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pycolmap
 
+from ..errors import InputError
 from ..geometry.two_view import essential_from_pose
 
 Config = pycolmap.TwoViewGeometryConfiguration
@@ -111,6 +114,44 @@ class PairGeometry:
         return PairGeometry(self.config, rotation, translation, inliers)
 
 
+def _check_sqlite(path: Path) -> None:
+    """InputError naming SQLite's own cause when ``path`` is not a readable database (pycolmap's error only says
+    that no database factory succeeded, the cause goes to its log)."""
+    try:
+        with closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True)) as connection:
+            connection.execute("PRAGMA schema_version").fetchone()
+    except sqlite3.Error as error:
+        raise InputError(f"{path}: not a readable COLMAP database ({error}); delete it (or re-run with --overwrite) "
+                         "to match again") from None
+
+
+def keep_only(path: Path, names: set[str]) -> list[str]:
+    """Rewrite the database at ``path`` with only the images ``names`` (their keypoints, and the matches and
+    two-view geometries among them): COLMAP's database cannot delete an image. Returns the names dropped."""
+    with ErpDatabase(path) as old:
+        ids, sizes = old.image_ids(), old.image_sizes()
+        dropped = sorted(set(ids) - set(names))
+        if not dropped:
+            return []
+        tmp = path.with_name(f".{path.name}.keep")
+        tmp.unlink(missing_ok=True)
+        with ErpDatabase(tmp) as new:
+            renumbered = {}
+            for name, image_id in sorted(ids.items(), key=lambda item: item[1]):  # ids keep their order
+                if name not in dropped:
+                    renumbered[image_id] = new.add_image(name, *sizes[image_id])
+                    keypoints = old.keypoints(image_id)
+                    if len(keypoints):
+                        new.set_keypoints(renumbered[image_id], keypoints)
+            with new.transaction():
+                for a, b in old.pairs(include_empty=True):
+                    if a in renumbered and b in renumbered:
+                        new.write_pair(renumbered[a], renumbered[b], old.read_matches(a, b),
+                                       old.read_two_view_geometry(a, b))
+    os.replace(tmp, path)
+    return dropped
+
+
 class ErpDatabase:
     """A COLMAP database of ERP images; a context manager (closes on exit).
 
@@ -123,6 +164,8 @@ class ErpDatabase:
             path = path / "database.db"
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
+        if path.is_file() and path.stat().st_size:
+            _check_sqlite(path)
         self.db = pycolmap.Database.open(str(path))
         self._image_ids: dict[str, int] = {im.name: int(im.image_id) for im in self.db.read_all_images()}
         self._cameras: dict[tuple[int, int], tuple[pycolmap.Camera, int]] = {}  # size -> (camera, rig id)

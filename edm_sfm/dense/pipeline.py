@@ -25,7 +25,7 @@ from tqdm import tqdm
 from ..colmap import registered_poses
 from ..data.correspondence import relative_pose
 from ..errors import InputError
-from ..fileio import atomic_path, write_json
+from ..fileio import atomic_path, safe_name, write_json
 from ..images import read_rgb
 from ..viz import write_rgb
 from .epipolar import refine_along_epipolar
@@ -74,9 +74,10 @@ def add_dense_arguments(parser) -> None:
 
 def dense_options(args) -> DenseOptions:
     """:class:`DenseOptions` from the arguments of :func:`add_dense_arguments`."""
-    for name in ("partners", "width"):
-        if getattr(args, name) < 1:
-            raise InputError(f"--{name} must be at least 1")
+    if args.partners < 1:
+        raise InputError(f"--partners {args.partners}: must be at least 1")
+    if args.width < 64 or args.width % 2:
+        raise InputError(f"--width {args.width}: the depth maps need an even width of at least 64 pixels")
     if args.epipolar_radius < 0:
         raise InputError("--epipolar-radius must be 0 or more")
     return DenseOptions(partners=args.partners, width=args.width, epipolar_radius=args.epipolar_radius)
@@ -140,6 +141,11 @@ def fuse_panorama(
     return fuse_depths(estimates, options.relative_tolerance, options.min_support)
 
 
+def depth_stem(name: str) -> str:
+    """The file stem of a panorama's depth outputs: its whole file name (``a.jpg`` and ``a.png`` differ)."""
+    return safe_name(name)
+
+
 def _write_depth(folder: Path, stem: str, fused: FusedDepth) -> None:
     with atomic_path(folder / f"{stem}.confidence.npy") as tmp:
         np.save(tmp, fused.confidence)
@@ -160,6 +166,10 @@ def dense_reconstruct(
         raise InputError(f"{out}: no model in sparse/0 (run `edm-sfm reconstruct` first)")
     model = pycolmap.Reconstruction(str(model_dir))
     poses = registered_poses(model)
+    missing = [name for name in sorted(poses) if not (images / name).is_file()]
+    if missing:
+        raise InputError(f"{images}: {len(missing)} of the model's {len(poses)} panoramas are not there (e.g. "
+                         f"{missing[0]}); pass the folder they were reconstructed from with --images")
     partners = covisible_partners(model, options.partners)
     depth_dir = out / "dense" / "depth"
     depth_dir.mkdir(parents=True, exist_ok=True)
@@ -168,9 +178,9 @@ def dense_reconstruct(
         return read_rgb(images / name, options.width)
 
     start = time.perf_counter()
-    todo = [n for n in sorted(poses) if not (depth_dir / f"{Path(n).stem}.npy").exists() and partners[n]]
+    todo = [n for n in sorted(poses) if not (depth_dir / f"{depth_stem(n)}.npy").exists() and partners[n]]
     for name in tqdm(todo, desc="dense depth", unit="panorama", disable=not progress):
-        _write_depth(depth_dir, Path(name).stem, fuse_panorama(matcher, name, partners[name], poses, load, options))
+        _write_depth(depth_dir, depth_stem(name), fuse_panorama(matcher, name, partners[name], poses, load, options))
     seconds_depth = time.perf_counter() - start
 
     from .cloud import clean_cloud, depth_to_points, point_cloud, poisson_mesh, write_cloud, write_mesh  # open3d
@@ -178,7 +188,7 @@ def dense_reconstruct(
     start = time.perf_counter()
     points, colours = [], []
     for name in sorted(poses):
-        path = depth_dir / f"{Path(name).stem}.npy"
+        path = depth_dir / f"{depth_stem(name)}.npy"
         if path.exists():
             xyz, rgb = depth_to_points(np.load(path), load(name), *poses[name])
             points.append(xyz)

@@ -9,6 +9,7 @@ into per-image keypoints (tracks across pairs); run a mapper; write the model, a
 from __future__ import annotations
 
 import logging
+import shutil
 import tempfile
 import time
 from collections import Counter, OrderedDict
@@ -20,6 +21,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..colmap import Config, ErpDatabase, KeypointQuantizer, PairGeometry, run_mapper, write_model, write_points_ply
+from ..colmap.database import keep_only
 from ..errors import InputError
 from ..fileio import safe_name, write_json
 from ..geometry.verify import failure_kind, verify_matches
@@ -27,6 +29,7 @@ from ..images import ImageInfo, load_mask, mask_lookup, nadir_mask, read_rgb, sc
 from ..masking import CameraFixedMask, detect_camera_fixed
 from ..matching import load_matcher, select_pairs
 from ..matching.base import FeatureMatcher, Features, Matcher, Matches, verify_traits
+from .resume import OutLock, check_out_dir, matching_settings, reconcile
 
 log = logging.getLogger(__name__)
 
@@ -282,26 +285,70 @@ def _run_mapper(out: Path, images: Path, options: ReconstructOptions, progress: 
         return run_mapper(out / "database.db", images, scratch, mapper=options.mapper.removeprefix("colmap-")), {}
 
 
-def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions | None = None, progress: bool = True) -> dict:
-    """Reconstruct a folder of ERP panoramas into ``out``; returns (and writes) the report."""
-    options = options or ReconstructOptions()
+def _remove_model(out: Path) -> None:
+    """Delete the model files ``reconstruct`` writes (``sparse/``, ``points.ply``)."""
+    if (out / "sparse").is_dir():
+        shutil.rmtree(out / "sparse")
+    (out / "points.ply").unlink(missing_ok=True)
+
+
+def check_options(options: ReconstructOptions) -> None:
+    """InputError for an option that cannot work, before any work starts."""
     if options.mapper not in MAPPERS:
         raise InputError(f"unknown mapper {options.mapper!r} (choose from: {', '.join(MAPPERS)})")
     if options.max_size is not None and options.max_size < 64:
         raise InputError(f"--max-size {options.max_size}: must be at least 64 pixels")
     if options.pose_graph_loss not in POSE_GRAPH_LOSSES:
         raise InputError(f"pose graph loss {options.pose_graph_loss!r}: choose from {', '.join(POSE_GRAPH_LOSSES)}")
+    for flag, value in (("--cell-size", options.cell_size), ("--max-error", options.max_error_px)):
+        if not value > 0:
+            raise InputError(f"{flag} {value}: must be above 0 pixels")
+    if options.window < 1:
+        raise InputError(f"--window {options.window}: must be at least 1")
+    if options.mask_dir is not None:
+        mask_dir = Path(options.mask_dir)
+        if not mask_dir.is_dir():
+            raise InputError(f"--masks {mask_dir}: no such folder")
+        if not any(mask_dir.glob("*.png")):
+            raise InputError(f"--masks {mask_dir}: holds no <image name>.png mask")
+    weights = options.matcher_options.get("weights")
+    if weights is not None and not Path(weights).is_file():
+        raise InputError(f"--weights {weights}: no such file")
     if options.scale_from is not None:
         from .gtsam_mapper import parse_scale_from
 
         parse_scale_from(options.scale_from)  # bad text fails before any matching
+
+
+def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions | None = None, progress: bool = True,
+                overwrite: bool = False) -> dict:
+    """Reconstruct a folder of ERP panoramas into ``out``; returns (and writes) the report. A re-run resumes
+    (:mod:`edm_sfm.sfm.resume`); ``overwrite``: match again where ``out`` was matched with other settings."""
+    options = options or ReconstructOptions()
+    check_options(options)
     images, out = Path(images), Path(out)
+    check_out_dir(out)
     timings: dict[str, float] = {}
 
     start = time.perf_counter()
     infos = scan_folder(images)
+    if len(infos) < 2:
+        raise InputError(f"{images}: one panorama ({infos[0].name}); a reconstruction needs at least two")
     timings["load_images"] = time.perf_counter() - start
     out.mkdir(parents=True, exist_ok=True)
+    with OutLock(out):
+        return _reconstruct(infos, images, out, options, progress, overwrite, timings)
+
+
+def _reconstruct(infos: list[ImageInfo], images: Path, out: Path, options: ReconstructOptions, progress: bool,
+                 overwrite: bool, timings: dict[str, float]) -> dict:
+    if reconcile(out, matching_settings(options), overwrite):
+        log.info("--overwrite: removed the earlier matches and dense outputs of %s", out)
+    if (out / "database.db").is_file():
+        dropped = keep_only(out / "database.db", {info.name for info in infos})
+        if dropped:
+            log.info("removed %d panoramas no longer in %s from the database: %s", len(dropped), images,
+                     ", ".join(dropped))
 
     start = time.perf_counter()
     mask_report = _write_camera_fixed(out, infos, camera_fixed(infos, options))
@@ -339,6 +386,7 @@ def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions
     }
     if reconstruction is None:
         report["no_model_reason"] = mapper_stats.get("reason") or f"{options.mapper} built no model"
+        _remove_model(out)  # an earlier run's model must not look like this run's
     write_json(out / "report.json", report)
     if reconstruction is None:
         log.warning("no model (%s): see %s for the verified pairs", report["no_model_reason"], out / "database.db")

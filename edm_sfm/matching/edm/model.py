@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from ...errors import InputError
 from ...sphere import grid_to_bearing
 from .decoder import EmbeddingDecoder
 from .embedding import SphericalEmbedding
@@ -181,11 +182,15 @@ def save_weights(model: EDM, path: str | Path, metadata: dict[str, str] | None =
 
 def load_model(path: str | Path, device: str | torch.device = "cpu") -> EDM:
     """An :class:`EDM` from a safetensors file written by :func:`save_weights` (no pickle)."""
-    from safetensors import safe_open
+    from safetensors import SafetensorError, safe_open
     from safetensors.torch import load_file
 
-    with safe_open(str(path), framework="pt") as f:
-        config = EdmConfig.from_json(f.metadata()["config"])
-    model = EDM(config)
-    model.load_state_dict(load_file(str(path)))
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            config = EdmConfig.from_json((f.metadata() or {})["config"])
+        model = EDM(config)
+        model.load_state_dict(load_file(str(path)))
+    except (OSError, ValueError, KeyError, RuntimeError, SafetensorError) as error:
+        reason = f"no config ({error})" if isinstance(error, KeyError) else str(error).splitlines()[0]
+        raise InputError(f"{path}: not EDM weights written by `edm-sfm train` (safetensors: {reason})") from None
     return model.to(device).eval()
