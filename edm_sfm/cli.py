@@ -38,10 +38,11 @@ def _add_reconstruct(sub: argparse._SubParsersAction) -> None:
     p.add_argument("out", type=Path, help="output folder")
     p.add_argument("--matcher", choices=MATCHERS, default=defaults.matcher, help="feature matcher (default %(default)s)")
     p.add_argument("--mapper", choices=MAPPERS, default=defaults.mapper, help="pose solver (default %(default)s)")
-    p.add_argument("--max-size", type=int, default=None, metavar="PX",
-                   help="match at most this width in pixels (default: full resolution, the most accurate: on the "
-                        "2048-wide empty-home test tours 44 of 48 placed right against 32 at 1024, for about 3x the "
-                        "matching time); outputs stay full size")
+    p.add_argument("--max-size", type=int, default=defaults.max_size, metavar="PX",
+                   help="match at most this width in pixels; 0: full resolution (default %(default)s: a Ricoh "
+                        "Theta's full size, the most accurate measured: on the 2048-wide empty-home test tours 44 of "
+                        "48 placed right against 32 at 1024, for about 3x the matching time; larger panoramas are "
+                        "matched at it so that memory stays bounded); outputs stay full size")
     p.add_argument("--mask-nadir", type=float, default=None, metavar="DEG",
                    help="ignore the bottom DEG degrees around the nadir (tripod, photographer)")
     p.add_argument("--masks", type=Path, default=None, metavar="DIR",
@@ -121,7 +122,7 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
             raise InputError(f"{flag} {value}: only with --mapper gtsam (not {args.mapper})")
     given = {"window": args.window, "pose_graph_loss": args.pose_graph_loss}
     options = ReconstructOptions(
-        matcher=args.matcher, mapper=args.mapper, max_size=args.max_size, mask_dir=args.masks,
+        matcher=args.matcher, mapper=args.mapper, max_size=args.max_size or None, mask_dir=args.masks,
         mask_nadir=args.mask_nadir, pairs=args.pairs, cell_size=args.cell_size, auto_mask=args.auto_mask,
         max_error_px=args.max_error, scale_from=args.scale_from, matcher_options=_matcher_options(args, args.matcher),
         **{k: v for k, v in given.items() if v is not None},

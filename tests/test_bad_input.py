@@ -183,3 +183,15 @@ def test_match_and_dense_check_their_arguments(images, tmp_path, capsys):
 def test_depth_files_are_named_by_the_whole_file_name():
     assert depth_stem("a.jpg") != depth_stem("a.png")
     assert os.sep not in depth_stem("room/a.jpg")
+
+
+def test_the_image_cache_is_bounded_in_bytes(images):
+    from edm_sfm.images import scan_folder
+    from edm_sfm.sfm.pipeline import _ImageCache
+
+    infos = scan_folder(images)
+    one = _ImageCache(256).get(infos[0]).nbytes
+    cache = _ImageCache(256, capacity=32, max_bytes=2 * one)
+    for info in infos:
+        cache.get(info)
+    assert len(cache._items) == 2 and infos[-1].name in cache._items

@@ -169,6 +169,10 @@ def write_model(reconstruction: pycolmap.Reconstruction, out_dir: str | os.PathL
     text.mkdir(parents=True, exist_ok=True)
     reconstruction.write_binary(str(binary))
     reconstruction.write_text(str(text))
+    spaced = sorted(image.name for image in reconstruction.images.values() if any(c.isspace() for c in image.name))
+    if spaced:  # images.txt ends each line with the name: a reader splits it at the space
+        log.warning("%d image names hold spaces (e.g. %r), which COLMAP's text format cannot hold: read the binary "
+                    "model %s, or rename the files", len(spaced), spaced[0], binary)
     return binary
 
 

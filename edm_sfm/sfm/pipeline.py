@@ -34,6 +34,7 @@ from .resume import OutLock, check_out_dir, matching_settings, reconcile
 log = logging.getLogger(__name__)
 
 MAPPERS = ("gtsam", "colmap-incremental", "colmap-global")
+DEFAULT_MAX_SIZE = 2048
 POSE_GRAPH_LOSSES = ("huber", "gnc")  # of the gtsam mapper (edm_sfm.sfm.translations.pose_graph)
 
 
@@ -43,7 +44,10 @@ class ReconstructOptions:
 
     matcher: str = "aliked"  # the best on the empty-home benchmark and on the held-out real tour (README)
     mapper: str = "gtsam"
-    max_size: int | None = None  # matching width in pixels; None = full resolution
+    # matching width in pixels (None: full resolution). 2048, a Ricoh Theta tour's width, was the most accurate
+    # measured; larger panoramas are matched at it so that memory stays bounded (three 8192x4096 panoramas:
+    # SIFT 8.4 GB at full resolution, 0.7 GB at 2048; ALIKED at 2048 4.1 GB)
+    max_size: int | None = DEFAULT_MAX_SIZE
     mask_dir: Path | None = None
     mask_nadir: float | None = None  # degrees of the bottom cap to ignore
     auto_mask: bool = True  # detect camera-fixed content (tripod, hand, logo) and ignore it (edm_sfm.masking)
@@ -58,16 +62,18 @@ class ReconstructOptions:
 
 
 class _ImageCache:
-    """Recently used panoramas at matching resolution (pairs revisit the same images)."""
+    """Recently used panoramas at matching resolution (pairs revisit the same images), at most ``capacity``
+    of them and ``max_bytes`` in all (the last one read is always kept)."""
 
-    def __init__(self, max_width: int | None, capacity: int = 32):
-        self.max_width, self.capacity = max_width, capacity
+    def __init__(self, max_width: int | None, capacity: int = 32, max_bytes: int = 1 << 30):
+        self.max_width, self.capacity, self.max_bytes = max_width, capacity, max_bytes
         self._items: OrderedDict[str, np.ndarray] = OrderedDict()
 
     def get(self, info: ImageInfo) -> np.ndarray:
         if info.name not in self._items:
             self._items[info.name] = read_rgb(info.path, self.max_width)
-            if len(self._items) > self.capacity:
+            while len(self._items) > 1 and (len(self._items) > self.capacity or
+                                            sum(a.nbytes for a in self._items.values()) > self.max_bytes):
                 self._items.popitem(last=False)
         self._items.move_to_end(info.name)
         return self._items[info.name]
