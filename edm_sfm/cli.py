@@ -88,9 +88,10 @@ def _add_weights(p: argparse.ArgumentParser, refine: bool = True) -> None:
 
 
 def _add_aliked(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--projection", choices=("erp", "cube"), default="erp",
-                   help="aliked / disk: detect on the ERP itself (padded across the seam) or on six perspective views of "
-                   "100 degrees (cube) (default %(default)s: the better on the empty-home benchmark)")
+    p.add_argument("--projection", choices=("erp", "twin", "cube"), default="erp",
+                   help="aliked / disk: detect on the ERP itself (padded across the seam), on it and on a copy turned "
+                   "90 degrees for the polar caps (twin), or on six perspective views of 100 degrees (cube) "
+                   "(default %(default)s: the best on the empty-home benchmark)")
     p.add_argument("--max-keypoints", type=int, default=4096, metavar="N",
                    help="aliked / disk: keypoints per panorama (default %(default)s)")
     p.add_argument("--device", default="auto", help="edm / aliked / disk: torch device, e.g. cpu or cuda (default: "

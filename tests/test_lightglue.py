@@ -21,7 +21,7 @@ from edm_sfm.matching.base import FeatureMatcher  # noqa: E402
 from edm_sfm.matching.lightglue.aliked import deform_conv2d  # noqa: E402
 from edm_sfm.matching.lightglue.views import cube_views  # noqa: E402
 from edm_sfm.sfm.pipeline import ReconstructOptions, match_into_database  # noqa: E402
-from edm_sfm.sphere import look_rotation, pixel_to_bearing, rotate_erp  # noqa: E402
+from edm_sfm.sphere import bearing_to_pixel, look_rotation, pixel_to_bearing, rotate_erp  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +101,8 @@ def test_views_own_every_direction_once():
     assert (owners == 1).mean() > 0.98  # pixel-boundary rounding aside
 
 
-@pytest.mark.parametrize("detector,projection", [("aliked", "cube"), ("aliked", "erp"), ("disk", "erp")])
+@pytest.mark.parametrize("detector,projection", [("aliked", "cube"), ("aliked", "erp"), ("aliked", "twin"),
+                                                 ("disk", "erp")])
 def test_turned_copy_is_matched_with_its_rotation(sample, detector, projection):
     rgb = read_rgb(scan_folder(sample["out_dir"] / "images")[0].path, 512)
     rotation = look_rotation(2.9, 0.35, -0.2)  # the seam and the poles move far
@@ -111,6 +112,26 @@ def test_turned_copy_is_matched_with_its_rotation(sample, detector, projection):
     assert pose.num_inliers >= 100, pose.num_inliers
     assert rotation_angle_deg(pose.rotation, rotation) < 0.3
     assert np.all((matches.points_a[:, 0] >= 0) & (matches.points_a[:, 0] < 512))
+
+
+def test_twin_keypoints_of_the_polar_caps_land_on_their_pixels(sample, matcher):
+    """Keypoints found on the turned copy are mapped back to the panorama: the colour there is the colour the
+    detector saw (to resampling), and only the caps (beyond 45 degrees of latitude) come from the copy."""
+    from edm_sfm.matching.lightglue.matcher import TWIN_TURN
+
+    rgb = read_rgb(scan_folder(sample["out_dir"] / "images")[0].path, 512).astype(np.float64)
+    turned = rotate_erp(rgb.astype(np.uint8), TWIN_TURN).astype(np.float64)
+    seen, _, _ = matcher._detect_erp(turned.astype(np.uint8))
+    back = bearing_to_pixel(pixel_to_bearing(seen, 512, 256) @ TWIN_TURN, 512, 256)
+
+    def colour(image, points):
+        return image[np.clip(points[:, 1].astype(int), 0, 255), np.clip(points[:, 0].astype(int), 0, 511)]
+
+    error = np.abs(colour(turned, seen) - colour(rgb, back)).mean()
+    assert error < 0.4 * np.abs(colour(turned, seen) - colour(rgb, np.roll(back, 5, axis=0))).mean()
+    twin = load_matcher("aliked", projection="twin", device="cpu").features(rgb.astype(np.uint8))
+    latitude = np.abs(pixel_to_bearing(twin.points, 512, 256)[:, 1])
+    assert (latitude > math.sin(math.radians(45.0))).sum() > 0 and len(twin.points) > 100
 
 
 def test_features_are_extracted_once_per_image_and_reused(sample, tmp_path, matcher, monkeypatch):

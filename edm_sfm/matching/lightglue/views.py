@@ -15,7 +15,7 @@ import numpy as np
 
 from ...sphere import CUBE_FACES, bearing_to_pixel, look_rotation, pinhole_intrinsics, pinhole_view, pixel_grid
 
-PROJECTIONS = ("cube", "erp")
+PROJECTIONS = ("cube", "erp", "twin")
 
 
 @dataclass
