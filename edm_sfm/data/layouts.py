@@ -23,6 +23,10 @@ CELL = 0.1  # metres per plan cell
 SOLID = -1
 PLAN_KINDS = ("rect", "L", "corridor", "suite")  # drawn at random; "home" (3-5 rooms) only on request
 DATA_TEXELS_PER_M = 110.0  # texture resolution of generated scenes (a 640-wide ERP pixel spans ~1 cm at 1 m)
+# plain paint and carpet are made this large, so that no room shows them twice: repeated every 3 m (as they
+# were) they gave panoramas one period apart a second, false match that fitted perfectly (gtsam placed two
+# groups of three panoramas of the textureless and mixed test tours exactly 3.0 m off)
+PLAIN_M = (12.0, 12.0)
 
 
 @dataclass
@@ -200,7 +204,7 @@ def _palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_
     def wall() -> int:
         r = rng.random()
         if r < 0.5 or finish == "textureless":  # plain paint: the textureless case real tours are full of
-            return mat("wall_paint", paint, (3.0, 3.0), rgb=paint_colour(), grain=rng.uniform(0.005, 0.03))
+            return mat("wall_paint", paint, PLAIN_M, rgb=paint_colour(), grain=rng.uniform(0.005, 0.03))
         if r < 0.7:
             return mat("wall_pictures", tx.collage, (4.0, 3.0), names=pool.colour + pool.grey,
                        background=paint_colour(), max_cell=int(rng.integers(120, 260)))
@@ -223,13 +227,13 @@ def _palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_
         if r < 0.65:
             return mat("floor_tiles", tx.tiles, (3.0, 3.0), tile=int(rng.integers(25, 70)), names=pool.detail)
         if r < 0.9:
-            return mat("floor_carpet", tx.carpet, (3.0, 3.0),
+            return mat("floor_carpet", tx.carpet, PLAIN_M,
                        rgb=tuple(tx.jitter_colour((0.45, 0.40, 0.36), rng, 0.3)))
-        return mat("floor_paint", paint, (3.0, 3.0), rgb=tuple(tx.jitter_colour((0.5, 0.5, 0.5), rng, 0.2)))
+        return mat("floor_paint", paint, PLAIN_M, rgb=tuple(tx.jitter_colour((0.5, 0.5, 0.5), rng, 0.2)))
 
     def ceiling() -> int:
         if rng.random() < 0.7 or finish == "textureless":
-            return mat("ceiling_paint", paint, (3.0, 3.0), rgb=(0.93, 0.93, 0.91), grain=0.01)
+            return mat("ceiling_paint", paint, PLAIN_M, rgb=(0.93, 0.93, 0.91), grain=0.01)
         return mat("ceiling_panels", tx.ceiling_panels, (3.0, 3.0), panel=int(rng.integers(50, 80)))
 
     furniture = [mat("wood", tx.wood, (2.0, 2.0), plank_width=int(rng.integers(20, 50)),
