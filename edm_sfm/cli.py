@@ -125,7 +125,8 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     options = ReconstructOptions(
         matcher=args.matcher, mapper=args.mapper, max_size=args.max_size or None, mask_dir=args.masks,
         mask_nadir=args.mask_nadir, pairs=args.pairs, cell_size=args.cell_size, auto_mask=args.auto_mask,
-        max_error_px=args.max_error, scale_from=args.scale_from, matcher_options=_matcher_options(args, args.matcher),
+        max_error_px=args.max_error, scale_from=args.scale_from,
+        matcher_options=_matcher_options(args, args.matcher),
         **{k: v for k, v in given.items() if v is not None},
     )
     report = reconstruct(args.images, args.out, options, progress=not args.quiet, overwrite=args.overwrite)
@@ -224,6 +225,49 @@ def _cmd_match(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_localize(sub: argparse._SubParsersAction) -> None:
+    from .matching import MATCHERS
+    from .sfm.localize import LocalizeOptions
+
+    defaults = LocalizeOptions()
+    p = sub.add_parser("localize", parents=[_common()], help="the pose of new panoramas in an existing map",
+                       description="Match each query panorama with the map's panoramas (by the map's matcher and "
+                       "settings), verify every pair, and pose the query against the map's 3D points through the "
+                       "verified pairs. Writes MAP/localize/poses.txt (name qw qx qy qz tx ty tz, cam_from_world) "
+                       "and MAP/localize/results.json (per query: ok or the reason, pose, centre, inliers, the map "
+                       "panoramas it matched, 1-sigma position and rotation uncertainty). A query that cannot be "
+                       "localised gets ok: false and its reason, never a made-up pose; exit 0 once every query "
+                       "was processed.")
+    p.add_argument("map", type=Path, help="a `reconstruct` output folder, or a COLMAP model folder (with --images)")
+    p.add_argument("queries", type=Path, nargs="+", metavar="QUERY", help="panorama files and / or folders")
+    p.add_argument("--images", type=Path, default=None, help="the map's panoramas (default: the folder in its report)")
+    p.add_argument("--matcher", choices=MATCHERS, default=None, help="default: the map's own")
+    p.add_argument("--top-k", type=int, default=defaults.top_k, metavar="K",
+                   help="the K verified map panoramas with most inliers give the 2D-3D points (default %(default)s)")
+    p.add_argument("--candidates", type=int, default=defaults.candidates, metavar="N",
+                   help="match and verify the N map panoramas most like the query (default %(default)s)")
+    p.add_argument("--json", action="store_true", help="one JSON object per query on stdout")
+    p.set_defaults(func=_cmd_localize)
+
+
+def _cmd_localize(args: argparse.Namespace) -> int:
+    from .sfm.localize import LocalizeOptions, localize
+
+    options = LocalizeOptions(top_k=args.top_k, candidates=args.candidates)
+    results = localize(args.map, args.queries, args.images, args.matcher, options, progress=not args.quiet)
+    for r in results:
+        if args.json:
+            print(json.dumps({k: v for k, v in r.items() if k != "covariance_rotvec_centre"}))
+        elif r["ok"]:
+            print(f"{r['name']}: centre {[round(v, 3) for v in r['centre']]} +- {r['sigma_position']:.3g}, "
+                  f"{r['inliers']} inliers, matched with {len(r['matched_with'])}")
+        else:
+            print(f"{r['name']}: not localised: {r['reason']}")
+    if not args.quiet and not args.json:
+        print(f"localised {sum(r['ok'] for r in results)} of {len(results)} -> {args.map}/localize/")
+    return 0
+
+
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     from .matching import MATCHERS
     from .sfm.pipeline import MAPPERS
@@ -265,7 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"edm-sfm {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for add in (_add_reconstruct, _add_match, _add_demo, _add_dense):
+    for add in (_add_reconstruct, _add_match, _add_localize, _add_demo, _add_dense):
         add(sub)
     from .data.cli import register as register_data
     from .train.cli import register as register_train
@@ -278,6 +322,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     from .bench.dense import register as register_dense
+    from .bench.localize import register as register_localize
     from .bench.sfm import register as register_sfm
     from .bench.sift import register as register_sift
     from .bench.tour import register as register_tour
@@ -285,7 +330,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     from .bench.verify import register as register_verify
 
     bench = sub.add_parser("bench", help="benchmarks that print numbers: two-view AUC, mappers, dense, whole tours, "
-                           "SIFT against COLMAP's, verification",
+                           "SIFT against COLMAP's, verification, localisation",
                            description="Benchmarks on datasets with ground truth; each prints a table (or JSON).")
     benches = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK", required=True)
     register_two_view(benches)
@@ -294,6 +339,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     register_tour(benches)
     register_sift(benches)
     register_verify(benches)
+    register_localize(benches)
 
 
 def _quiet_colmap(verbose: bool) -> None:

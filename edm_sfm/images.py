@@ -92,12 +92,22 @@ def scan_folder(folder: str | Path) -> list[ImageInfo]:
     )
     if not files:
         raise InputError(f"{folder}: no images found")
+    return [image_info(path) for path in files]
+
+
+def image_info(path: str | Path) -> ImageInfo:
+    """One validated panorama file (decoded once: InputError if unreadable or not 2:1)."""
+    path = Path(path)
+    height, width = _decode(path).shape[:2]
+    check_erp_size(width, height, str(path))
+    return ImageInfo(name=path.name, path=path, width=width, height=height)
+
+
+def scan_paths(paths: list[str | Path]) -> list[ImageInfo]:
+    """Validated panoramas from files and folders (each folder as :func:`scan_folder`), in the order given."""
     infos = []
-    for path in files:
-        image = _decode(path)
-        height, width = image.shape[:2]
-        check_erp_size(width, height, str(path))
-        infos.append(ImageInfo(name=path.name, path=path, width=width, height=height))
+    for path in map(Path, paths):
+        infos.extend(scan_folder(path) if path.is_dir() else [image_info(path)])
     return infos
 
 

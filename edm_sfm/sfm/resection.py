@@ -74,7 +74,7 @@ def correspondences(full: ViewGraph, tracks: Tracks, track_of: dict[int, np.ndar
     return np.concatenate(pixels), np.concatenate(points)
 
 
-def _agrees(edge, poses: Poses, max_error_deg: float) -> bool:
+def agrees(edge, poses: Poses, max_error_deg: float) -> bool:
     """The edge's relative pose against the posed cameras: rotation, and the baseline direction if it has one."""
     (R_i, t_i), (R_j, t_j) = poses[edge.i], poses[edge.j]
     if rotation_angle_deg(edge.rotation, R_j @ R_i.T) > max_error_deg:
@@ -137,10 +137,10 @@ def _candidate_rotations(image: int, full: ViewGraph, poses: Poses) -> list[np.n
     return [full.relative_rotation(other, image) @ poses[other][0] for other in others if other in poses]
 
 
-def _pose(image: int, pixels: np.ndarray, points: np.ndarray, camera: pycolmap.Camera,
+def pose_from_points(image: int, pixels: np.ndarray, points: np.ndarray, camera: pycolmap.Camera,
           rotations: list[np.ndarray], prior: np.ndarray | None,
           options: ResectionOptions) -> tuple[np.ndarray, np.ndarray] | None:
-    """The best-supported pose (R, t) of ``image``, or None. Candidates: the centre fitted
+    """The best-supported pose (R, t) of ``image`` (an id: it seeds the RANSACs), or None. Candidates: the centre fitted
     (:func:`centre_from_rays`) under each rotation of ``rotations`` (and ``prior``), and a free LO-RANSAC absolute
     pose; with a ``prior`` (rotation averaging's) only those within ``max_prior_deg`` of it. The winner is
     refined in all six degrees of freedom on its inliers."""
@@ -201,17 +201,17 @@ def resect_missing(database_path: str | os.PathLike, full: ViewGraph, graph: Vie
         if len(pixels) < options.min_centre_inliers:
             continue
         tried += 1
-        pose = _pose(image, pixels, points, cameras[image], _candidate_rotations(image, full, poses),
+        pose = pose_from_points(image, pixels, points, cameras[image], _candidate_rotations(image, full, poses),
                      rotations.get(image), options)
         if pose is None:
             continue
         trial = {**poses, image: pose}
-        if not any(_agrees(edge, trial, options.max_edge_error_deg) for (i, j), edge in full.edges.items()
+        if not any(agrees(edge, trial, options.max_edge_error_deg) for (i, j), edge in full.edges.items()
                    if image in (i, j) and i in trial and j in trial):
             continue  # the 2D-3D fit contradicts every verified pair it came from: a wrong pose
         poses[image] = pose
         added.append(image)
     for (i, j), edge in full.edges.items():
-        if (i in added or j in added) and i in poses and j in poses and _agrees(edge, poses, options.max_edge_error_deg):
+        if (i in added or j in added) and i in poses and j in poses and agrees(edge, poses, options.max_edge_error_deg):
             graph.edges[(i, j)] = edge
     return {"tried": tried, "registered": len(added)}

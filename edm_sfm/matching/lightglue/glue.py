@@ -127,7 +127,8 @@ class LightGlue(nn.Module):
             state = {k.replace(f"self_attn.{i}.", f"transformers.{i}.self_attn.")
                       .replace(f"cross_attn.{i}.", f"transformers.{i}.cross_attn."): v for k, v in state.items()}
         # older files also hold an unused scale per assignment layer (log_assignment.i.r, all 1)
-        unused = {k for k in state if k == "confidence_thresholds" or k.startswith("log_assignment.") and k.endswith(".r")}
+        unused = {k for k in state
+                  if k == "confidence_thresholds" or (k.startswith("log_assignment.") and k.endswith(".r"))}
         state = {k.replace(".token.", "."): v for k, v in state.items() if k not in unused}
         self.load_state_dict(state)
         self.eval()

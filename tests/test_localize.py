@@ -1,0 +1,71 @@
+"""Localisation against a map: a panorama left out of the map is posed where it was, an unrelated one is not,
+and bad input is a one-line error."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from edm_sfm.bench.localize import _error, bench_scene, summarize
+from edm_sfm.cli import main
+from edm_sfm.sfm.localize import localize
+from edm_sfm.sfm.pipeline import ReconstructOptions, reconstruct
+
+OPTIONS = ReconstructOptions(matcher="sift", max_size=512)
+
+
+@pytest.fixture(scope="module")
+def left_out(sample, tmp_path_factory):
+    """A map of the sample without its 5th panorama, and that panorama."""
+    root = tmp_path_factory.mktemp("loc")
+    images = root / "images"
+    images.mkdir()
+    query = sample["names"][4]
+    for name in sample["names"]:
+        if name != query:
+            shutil.copy(sample["out_dir"] / "images" / name, images / name)
+    reconstruct(images, root / "map", OPTIONS, progress=False)
+    return root / "map", sample["out_dir"] / "images" / query
+
+
+def test_a_left_out_panorama_is_posed_where_it_was(sample, left_out):
+    map_dir, query = left_out
+    (record,) = localize(map_dir, [query], progress=False)
+    assert record["ok"], record["reason"]
+    error = _error(record, map_dir / "sparse" / "0", sample["poses"])
+    assert error["position_m"] < 0.01 * sample["scene_extent"] and error["rotation_deg"] < 0.5, error
+    assert record["inliers"] >= 20 and len(record["matched_with"]) >= 2 and record["sigma_position"] > 0
+    lines = (map_dir / "localize" / "poses.txt").read_text().split()
+    assert lines[0] == query.name and len(lines) == 8
+    assert json.loads((map_dir / "localize" / "results.json").read_text())[0]["ok"]
+
+
+def test_an_unrelated_panorama_gets_a_reason_not_a_pose(left_out, tmp_path, capsys):
+    map_dir, _ = left_out
+    rng = np.random.default_rng(0)
+    noise = cv2.GaussianBlur(rng.integers(0, 255, (256, 512, 3), dtype=np.uint8), (0, 0), 1.0)
+    cv2.imwrite(str(tmp_path / "elsewhere.png"), noise)
+    assert main(["localize", str(map_dir), str(tmp_path / "elsewhere.png"), "--json", "-q"]) == 0
+    record = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert record["ok"] is False and record["reason"] and record["cam_from_world"] is None
+
+
+def test_bad_input_is_one_line_exit_2(left_out, tmp_path, capsys):
+    map_dir, query = left_out
+    square = tmp_path / "square.png"
+    cv2.imwrite(str(square), np.zeros((64, 64, 3), np.uint8))
+    for args in (["localize", str(tmp_path / "nomap"), str(query)], ["localize", str(map_dir), str(square)],
+                 ["localize", str(map_dir), str(query), "--top-k", "0"]):
+        assert main(args) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("edm-sfm: error: "), lines
+
+
+def test_bench_localize_leave_one_out(sample, tmp_path):
+    result = bench_scene(sample["out_dir"] / "images", sample["poses"], tmp_path, OPTIONS, every=5)
+    summary = summarize([result])
+    assert summary["queries"] == 2 and summary["localised"] == 2 and summary["right"] == 2, result
