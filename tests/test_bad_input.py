@@ -70,6 +70,7 @@ def test_output_folder_problems_are_found_before_any_work(images, tmp_path, caps
     (("--mapper", "colmap-incremental", "--scale-from", "camera-height=1.6"), "--scale-from"),
     (("--masks", "NOWHERE"), "no such folder"), (("--masks", "EMPTY"), "holds no"),
     (("--matcher", "edm", "--weights", "NOWHERE"), "--weights"),
+    (("--scale-from", "distance=nope.jpg,pano_000.jpg,2.0"), "no panorama nope.jpg"),
 ])
 def test_bad_options_exit_2_before_work(images, tmp_path, capsys, flags, naming):
     (tmp_path / "empty").mkdir()

@@ -9,7 +9,7 @@ from edm_sfm.sfm.gtsam_mapper import parse_scale_from
 from edm_sfm.sfm.rotations import average_rotations, chordal_rotations
 from edm_sfm.sfm.tracks import build_tracks
 from edm_sfm.sfm.translations import mfas_outliers, recover_positions, world_directions
-from edm_sfm.sfm.view_graph import Edge, ViewGraph, largest_component, prune_by_cycles
+from edm_sfm.sfm.view_graph import Edge, ViewGraph, largest_component, prune_by_cycles, solvable_component
 
 
 def _random_poses(n, rng):
@@ -163,3 +163,20 @@ def test_gnc_pose_graph_ignores_wrong_edges_that_pull_huber_off(ring):
     assert worst["gnc"] < 0.06 and worst["huber"] > 2 * worst["gnc"], worst
     with pytest.raises(ValueError, match="huber or gnc"):
         pose_graph(graph, dict(enumerate(rotations)), start, lengths, robust="tls")
+
+
+def test_the_mapped_group_is_the_largest_that_can_be_positioned():
+    """Two unconnected groups: four panoramas joined only by pure rotations, three with baselines. The three are
+    mapped (the four give no positions); without baselines anywhere the largest group is kept."""
+    def edge(i, j, t):
+        return Edge(i, j, np.eye(3), np.asarray(t, float), np.zeros((0, 2), np.uint32))
+
+    graph = ViewGraph({i: str(i) for i in range(7)}, {i: (200, 100) for i in range(7)}, {})
+    for i, j in ((0, 1), (1, 2), (2, 3)):
+        graph.edges[(i, j)] = edge(i, j, [0, 0, 0])
+    for i, j in ((4, 5), (5, 6)):
+        graph.edges[(i, j)] = edge(i, j, [1, 0, 0])
+    assert solvable_component(graph) == ({4, 5, 6}, 2)
+    for key in [(4, 5), (5, 6)]:
+        graph.edges[key] = edge(*key, [0, 0, 0])
+    assert solvable_component(graph) == ({0, 1, 2, 3}, 2)

@@ -42,7 +42,8 @@ from edm_sfm.sfm.bundle import (HEAVY_TAIL_FRACTION, BundleOptions, bundle_adjus
                                 residual_sigmas, select_tracks)
 from edm_sfm.sfm.resection import ResectionOptions, resect_missing
 from edm_sfm.sfm.tracks import Poses, Tracks, build_tracks, filter_tracks, triangulate
-from edm_sfm.sfm.view_graph import ViewGraph, keep_nodes, largest_component, load_view_graph, prune_by_cycles
+from edm_sfm.sfm.view_graph import (ViewGraph, keep_nodes, largest_component, load_view_graph, prune_by_cycles,
+                                    solvable_component)
 
 log = logging.getLogger(__name__)
 
@@ -278,9 +279,13 @@ def _global_poses(database_path: Path, options: GtsamMapperOptions,
     graph = load_view_graph(database_path, options.min_inliers)
     loaded = len(graph.edges)
     removed = prune_by_cycles(graph, options.cycle_max_error_deg)
-    keep_nodes(graph, largest_component(graph))
+    kept, groups = solvable_component(graph)
+    keep_nodes(graph, kept)
     stages.done("view_graph", images=len(graph.names), pairs=loaded, cycle_outliers=len(removed),
-                edges=len(graph.edges), component=len(graph.nodes()))
+                edges=len(graph.edges), component=len(graph.nodes()), groups=groups)
+    if groups > 1:
+        log.warning("gtsam mapper: the verified pairs join the panoramas in %d unconnected groups; mapping the "
+                    "largest that has a baseline (%d panoramas)", groups, len(kept))
     if len(graph.nodes()) < 2:
         stages.stop(f"no verified pair with at least {options.min_inliers} inliers" if not loaded else
                     "no verified pair is left after the rotation-cycle check")

@@ -340,6 +340,12 @@ def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions
     infos = scan_folder(images)
     if len(infos) < 2:
         raise InputError(f"{images}: one panorama ({infos[0].name}); a reconstruction needs at least two")
+    if options.scale_from is not None:
+        from .gtsam_mapper import parse_scale_from
+
+        missing = [n for n in parse_scale_from(options.scale_from).names or () if n not in {i.name for i in infos}]
+        if missing:
+            raise InputError(f"--scale-from {options.scale_from}: no panorama {missing[0]} in {images}")
     timings["load_images"] = time.perf_counter() - start
     out.mkdir(parents=True, exist_ok=True)
     with OutLock(out):

@@ -148,6 +148,24 @@ def largest_component(graph: ViewGraph) -> set[int]:
     return largest_set(graph.neighbours())
 
 
+def components(graph: ViewGraph) -> list[set[int]]:
+    """The connected components, largest first (ties: the one holding the smallest id first)."""
+    adj, seen, found = graph.neighbours(), set(), []
+    for start in sorted(adj):
+        if start not in seen:
+            found.append(reachable(adj, start))
+            seen |= found[-1]
+    return sorted(found, key=lambda c: (-len(c), min(c)))
+
+
+def solvable_component(graph: ViewGraph) -> tuple[set[int], int]:
+    """(the largest component with a pair that has a baseline, or else the largest; how many components there
+    are): a larger group of pure rotations can give no positions, a smaller group with baselines can."""
+    found = components(graph)
+    with_baseline = [c for c in found if any(e.has_baseline for (i, j), e in graph.edges.items() if i in c)]
+    return ((with_baseline or found or [set()])[0], len(found))
+
+
 def largest_set(adj: dict) -> set:
     """The largest connected set of nodes of an adjacency map (ties: the one holding the smallest node)."""
     seen: set = set()
