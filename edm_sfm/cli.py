@@ -268,6 +268,37 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    from .export import FORMATS
+
+    p = sub.add_parser("export", parents=[_common()], help="a reconstruction as pinhole views for 3DGS / NeRF tools",
+                       description="Render every registered panorama of OUT into virtual pinhole views and write "
+                       "them with their poses as a COLMAP model of PINHOLE cameras (colmap-pinhole: what Gaussian "
+                       "splatting reads), as nerfstudio's transforms.json (nerfstudio), or write the coloured "
+                       "points (ply).")
+    p.add_argument("out", type=Path, help="a folder written by `edm-sfm reconstruct`")
+    p.add_argument("dest", type=Path, help="the folder to write")
+    p.add_argument("--format", dest="fmt", choices=FORMATS, default="colmap-pinhole",
+                   help="default %(default)s")
+    p.add_argument("--views", choices=("cube", "ring12"), default="cube",
+                   help="six cube faces, or four yaws at three pitches (default %(default)s)")
+    p.add_argument("--size", type=int, default=800, metavar="PX", help="view width = height (default %(default)s)")
+    p.add_argument("--fov", type=float, default=90.0, metavar="DEG", help="view field of view (default %(default)s)")
+    p.add_argument("--points", choices=("sparse", "dense"), default="sparse",
+                   help="the model's points or the dense cloud of `edm-sfm dense` (default %(default)s)")
+    p.set_defaults(func=_cmd_export)
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from .export import export
+
+    summary = export(args.out, args.dest, args.fmt, args.views, args.size, args.fov, args.points,
+                     progress=not args.quiet)
+    print(f"{args.fmt}: {summary.get('views', 0)} views of {summary.get('panoramas', 0)} panoramas, "
+          f"{summary.get('points3D', 'the')} points -> {args.dest}")
+    return 0
+
+
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     from .matching import MATCHERS
     from .sfm.pipeline import MAPPERS
@@ -309,7 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"edm-sfm {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for add in (_add_reconstruct, _add_match, _add_localize, _add_demo, _add_dense):
+    for add in (_add_reconstruct, _add_match, _add_localize, _add_export, _add_demo, _add_dense):
         add(sub)
     from .data.cli import register as register_data
     from .train.cli import register as register_train

@@ -42,7 +42,6 @@ from .pipeline import FeatureStore, ReconstructOptions, _ImageCache, match_pair
 from .resection import ResectionOptions, agrees, pose_from_points
 from .view_graph import Edge
 
-
 RANK_FEATURES = 512  # descriptors per panorama for ranking the map's panoramas
 
 
