@@ -6,13 +6,13 @@ faces; ``ring12``: four yaws at pitches -45°, 0°, 45°, 90° views, as COLMAP'
 each posed as ``view_from_world = view_from_pano @ pano_from_world``. Formats:
 
 - ``colmap-pinhole``: ``DEST/images/<stem>__<view>.jpg`` and ``DEST/sparse/0`` (PINHOLE cameras, one per
-  view direction; each view its own frame), the 3D points with their observations reprojected into the views
+  view direction, in one rig: each panorama is a frame of it), the 3D points with their observations reprojected into the views
   where they fall; ``DEST/masks/`` when the map masked a tripod (COLMAP style, 0 = ignore);
 - ``nerfstudio``: the same views and ``DEST/transforms.json`` (camera-to-world in OpenGL axes: x right, y up,
   z back; ``fl_x fl_y cx cy w h`` per frame) with ``ply_file_path`` pointing at the points;
 - ``ply``: the coloured points (``--points dense``: the dense cloud of ``edm-sfm dense``).
 
-Not yet: the rig (COLMAP sees each view as an independent image), the cubemap layout, the dense points in
+Not yet: the cubemap layout, the dense points in
 the COLMAP export, the equirectangular nerfstudio variant.
 """
 
@@ -100,8 +100,9 @@ def export(out: str | Path, dest: str | Path, fmt: str = "colmap-pinhole", views
     for k, view in enumerate(rig, start=1):
         camera = pycolmap.Camera(model="PINHOLE", width=size, height=size,
                                  params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], camera_id=k)
-        exported.add_camera_with_trivial_rig(camera)
+        exported.add_camera(camera)
         cameras[view.name] = camera
+    exported.add_rig(_rig(rig, cameras))
     frames = []
     panoramas = sorted((im for im in model.images.values() if im.has_pose), key=lambda im: im.name)
     stems = [Path(p.name).stem for p in panoramas]
@@ -124,7 +125,8 @@ def export(out: str | Path, dest: str | Path, fmt: str = "colmap-pinhole", views
                 (dest / "masks").mkdir(exist_ok=True)
                 cv2.imwrite(str(dest / "masks" / f"{name}.png"), view_mask[..., 0])
             frames.append({"file_path": f"images/{name}", "pano": pano.image_id, "camera": cameras[view.name],
-                           "R": view.erp_from_view.T @ R_pano, "t": view.erp_from_view.T @ t_pano, "name": name})
+                           "R": view.erp_from_view.T @ R_pano, "t": view.erp_from_view.T @ t_pano, "name": name,
+                           "rig_from_world": (rig[0].erp_from_view.T @ R_pano, rig[0].erp_from_view.T @ t_pano)})
     _add_views(model, exported, frames, K, size)
     write_model(exported, dest)
     summary = {"format": fmt, "views": len(frames), "panoramas": len(panoramas), "points3D": exported.num_points3D(),
@@ -150,6 +152,7 @@ def _add_views(model: pycolmap.Reconstruction, exported: pycolmap.Reconstruction
         for element in model.points3D[point_id].track.elements:
             seen_by.setdefault(int(element.image_id), []).append(k)
     tracks: dict[int, list[tuple[int, int]]] = {}
+    group: list[pycolmap.Image] = []
     for image_id, frame in enumerate(frames, start=1):
         candidates = np.array(sorted(set(seen_by.get(frame["pano"], []))), np.int64)
         local = xyz[candidates] @ frame["R"].T + frame["t"] if len(candidates) else np.zeros((0, 3))
@@ -159,14 +162,42 @@ def _add_views(model: pycolmap.Reconstruction, exported: pycolmap.Reconstruction
         points2D = [pycolmap.Point2D(np.asarray(p, np.float64)) for p in uv[inside]]
         for k, point in enumerate(candidates[front][inside]):
             tracks.setdefault(int(point), []).append((image_id, k))
-        image = pycolmap.Image(name=frame["name"], points2D=points2D, camera_id=frame["camera"].camera_id,
-                               image_id=image_id)
-        exported.add_image_with_trivial_frame(image, pycolmap.Rigid3d(pycolmap.Rotation3d(frame["R"]), frame["t"]))
+        group.append(pycolmap.Image(name=frame["name"], points2D=points2D, camera_id=frame["camera"].camera_id,
+                                    image_id=image_id))
+        if image_id == len(frames) or frames[image_id]["pano"] != frame["pano"]:  # a panorama's last view
+            _add_frame(exported, group, frame["rig_from_world"])
+            group = []
     for point, elements in tracks.items():
         track = pycolmap.Track()
         for image_id, k in elements:
             track.add_element(image_id, k)
         exported.add_point3D(xyz[point], track, model.points3D[ids[point]].color)
+
+
+def _rig(views: list[View], cameras: dict[str, pycolmap.Camera]) -> pycolmap.Rig:
+    """The rig of a panorama's views: the first view's camera is the reference, each other one turned by
+    ``view_from_first`` (no offset: the views share the panorama's centre)."""
+    rig = pycolmap.Rig(rig_id=1)
+    first = views[0].erp_from_view
+    rig.add_ref_sensor(cameras[views[0].name].sensor_id)
+    for view in views[1:]:
+        rig.add_sensor(cameras[view.name].sensor_id,
+                       pycolmap.Rigid3d(pycolmap.Rotation3d(view.erp_from_view.T @ first), np.zeros(3)))
+    return rig
+
+
+def _add_frame(exported: pycolmap.Reconstruction, images: list[pycolmap.Image],
+               rig_from_world: tuple[np.ndarray, np.ndarray]) -> None:
+    """One panorama as one frame of the rig, holding its views' images."""
+    frame = pycolmap.Frame(frame_id=exported.num_frames() + 1, rig_id=1)
+    frame.rig_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(rig_from_world[0]), rig_from_world[1])
+    for image in images:
+        frame.add_data_id(image.data_id)
+    exported.add_frame(frame)
+    for image in images:
+        image.frame_id = frame.frame_id
+        exported.add_image(image)
+    exported.register_frame(frame.frame_id)
 
 
 def _transforms(frames: list[dict], K: np.ndarray, size: int, ply_name: str) -> dict:

@@ -37,6 +37,7 @@ def test_colmap_pinhole_views_reproject_and_see_the_panoramas_colours(model, tmp
     original = pycolmap.Reconstruction(str(rec_dir / "sparse" / "0"))
     assert summary["views"] == 6 * original.num_reg_images() == exported.num_reg_images()
     assert {c.model for c in exported.cameras.values()} == {pycolmap.CameraModelId.PINHOLE}
+    assert exported.num_rigs() == 1 and exported.num_frames() == original.num_reg_images()  # a panorama = a frame
     errors, colour_gaps = [], []
     panoramas = {im.name.rsplit(".", 1)[0]: (im, read_rgb(images / im.name).astype(float))
                  for im in original.images.values()}
