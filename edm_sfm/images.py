@@ -144,7 +144,7 @@ def load_mask(mask_dir: str | Path, image: ImageInfo) -> np.ndarray | None:
 
 
 def mask_lookup(mask: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Whether each pixel coordinate (N,2) (DESIGN.md §2 convention) falls on a kept mask pixel."""
+    """Whether each pixel coordinate (N,2) (the convention of :mod:`edm_sfm.sphere`) falls on a kept mask pixel."""
     height, width = mask.shape
     cols = np.clip(np.floor(points[:, 0]).astype(np.int64), 0, width - 1)
     rows = np.clip(np.floor(points[:, 1]).astype(np.int64), 0, height - 1)

@@ -17,7 +17,7 @@ supports the identity rotation. It is found before matching, at 256x128 (each im
 Captures of more than :data:`MAX_IMAGES` panoramas use an evenly spaced subset. Detection abstains (no
 mask) with fewer than :data:`MIN_IMAGES` panoramas, and when the result would cover
 more than :data:`MAX_FRACTION` of the sphere (panoramas that are nearly all the same: a camera that did
-not move). Masks are in the DESIGN.md §2 convention: row v at latitude (v + 0.5) / H * 180° - 90°, positive
+not move). Masks are in the convention of :mod:`edm_sfm.sphere`: row v at latitude (v + 0.5) / H * 180° - 90°, positive
 downwards, so the nadir is the bottom row.
 """
 

@@ -1,4 +1,4 @@
-"""Equirectangular (ERP) geometry: the one convention of the code base (DESIGN.md §2).
+"""Equirectangular (ERP) geometry: the one convention of the code base (also in the README's "The convention").
 
 Camera frame x right, y down, z forward. Longitude ``theta = atan2(x, z)`` in (-pi, pi], latitude
 ``phi = asin(y)`` in [-pi/2, pi/2] (positive downwards), bearing

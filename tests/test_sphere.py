@@ -1,4 +1,4 @@
-"""The ERP convention (DESIGN.md §2) against pycolmap's EQUIRECTANGULAR camera, and image resampling."""
+"""The ERP convention (edm_sfm.sphere, the README's "The convention") against pycolmap's EQUIRECTANGULAR camera, and image resampling."""
 
 import math
 

@@ -1,7 +1,7 @@
 """Dense pixel matches of many pairs -> per-image keypoints, so that COLMAP can build multi-view tracks.
 
 Each image has an append-only list of keypoints, one per occupied grid cell
-``(floor(u / cell), floor(v / cell))`` in ERP pixels (DESIGN.md §2). A match point that falls in an occupied
+``(floor(u / cell), floor(v / cell))`` in ERP pixels (:mod:`edm_sfm.sphere`). A match point that falls in an occupied
 cell reuses that cell's keypoint, so the same scene point matched in pairs A-B and B-C gets one keypoint in B
 and COLMAP chains the two matches into a 3-view track.
 

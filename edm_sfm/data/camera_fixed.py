@@ -1,6 +1,6 @@
 """A camera-fixed tripod composited onto ERP panoramas: test data for :mod:`edm_sfm.masking`.
 
-The tripod is built in the camera frame (DESIGN.md §2: y down): a dark hub disc under the camera and three
+The tripod is built in the camera frame (:mod:`edm_sfm.sphere`: y down): a dark hub disc under the camera and three
 legs splayed to the floor. Its silhouette is the same pixels in every panorama of a capture, as a real
 tripod's is; only its brightness follows each panorama's exposure (``gain``) plus sensor noise.
 """

@@ -5,7 +5,7 @@ legs, fixed to the camera, so at the same pixels in every panorama), the lenses'
 the two lens borders at longitudes +-90°, where the front lens, centred at longitude 0, meets the back one,
 centred at 180°), the back lens's small gain / colour offset and the faint stitching seam along those borders.
 :func:`apply` then adds what changes between panoramas: exposure, white balance, sensor noise, slight blur and
-JPEG compression. All in the camera frame of DESIGN.md §2 (y down: the nadir is the bottom row).
+JPEG compression. All in the camera frame of :mod:`edm_sfm.sphere` (y down: the nadir is the bottom row).
 """
 
 from __future__ import annotations

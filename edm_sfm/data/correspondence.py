@@ -1,7 +1,7 @@
 """Ground-truth dense correspondences of ERP pairs from depth and poses (the paper's certainty rule).
 
 Pixel (i, j) of A is lifted along its bearing by its depth (metres along the ray), moved into B's camera
-frame and projected: its match is the network-grid coordinate (DESIGN.md §2) of that bearing in B. It is
+frame and projected: its match is the network-grid coordinate (:mod:`edm_sfm.sphere`) of that bearing in B. It is
 *certain* where A and B both have depth and B sees the same surface there:
 ``|D_A->B - D_B| / D_B < 0.05`` with ``D_A->B`` the lifted point's distance from B and ``D_B`` B's depth at
 the projection (nearest pixel).

@@ -14,7 +14,7 @@ Expected layouts (exactly these files; anything else is ignored):
   (ERP RGB made from ``matterport_skybox_images/<pano>_skybox{0..5}_sami.jpg``, see :func:`skybox_to_erp`),
   ``<scan>/depth/<pano>.png`` (ERP depth, uint16, 1/4000 m per unit as Matterport's depth PNGs, 0 = missing,
   distance along the ray) and ``<scan>/pose/<pano>.txt`` (4x4 world_from_camera, row-major, in the
-  camera frame of DESIGN.md §2).
+  camera frame of :mod:`edm_sfm.sphere`).
 * **Replica 360** (``replica360/``): ``NAME-rgb.png`` and ``NAME-depth.dpt`` (Sintel layout: ``PIEH``, int32 W,
   int32 H, float32 row-major). The depth is the distance along the ray (checked: the floor of room_0 fits a
   plane with a 4.8 cm median residual read this way, 1.55 m as z-depth). One view per scene: semi-real pairs are

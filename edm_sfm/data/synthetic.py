@@ -1,6 +1,6 @@
 """Deterministic synthetic indoor ERP scenes: textured triangle meshes, a ray-cast ERP renderer, the bundled sample.
 
-World frame (the same handedness as the camera frame, DESIGN.md §2): x right / east, **y down (gravity along
+World frame (the same handedness as the camera frame of :mod:`edm_sfm.sphere`): x right / east, **y down (gravity along
 +y)**, z forward / north, metres. The floor is the plane y = 0, so a camera 1.5 m above the floor has
 y = -1.5 and the ceiling of a 2.7 m room is y = -2.7. A level camera with ``cam_from_world`` rotation I
 therefore sees the floor at the bottom of its ERP image. Poses are ``cam_from_world``:

@@ -37,7 +37,7 @@ log = logging.getLogger(__name__)
 
 class DenseMatcher(Protocol):
     """A matcher with a dense mode: ``dense(rgb_a, rgb_b) -> (flow (h, w, 2), certainty (h, w))`` at its own
-    resolution, ``flow`` being the network-grid coordinate in B of every pixel centre of A (DESIGN.md §2)."""
+    resolution, ``flow`` being the network-grid coordinate in B of every pixel centre of A (:mod:`edm_sfm.sphere`)."""
 
     def dense(self, rgb_a: np.ndarray, rgb_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 

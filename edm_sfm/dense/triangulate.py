@@ -41,7 +41,7 @@ def depth_from_warp(
     """Triangulate a dense warp.
 
     ``flow`` (H, W, 2): for every pixel centre of A, the network-grid coordinate of its match in B
-    (DESIGN.md §2); ``certainty`` (H, W) in [0, 1]; ``rotation``, ``translation``: cam_b_from_cam_a.
+    (:mod:`edm_sfm.sphere`); ``certainty`` (H, W) in [0, 1]; ``rotation``, ``translation``: cam_b_from_cam_a.
     """
     height, width = certainty.shape
     bearings_a = bearing_grid(width, height).reshape(-1, 3)

@@ -1,6 +1,6 @@
 """Relative pose of two 360° cameras from bearing correspondences.
 
-Convention (DESIGN.md §2): ``X_b = R X_a + t`` (cam_b_from_cam_a), bearings are unit 3-vectors anywhere on
+Convention (:mod:`edm_sfm.sphere`): ``X_b = R X_a + t`` (cam_b_from_cam_a), bearings are unit 3-vectors anywhere on
 the sphere, the epipolar constraint is ``b_b^T E b_a = 0`` with ``E = [t]x R``.
 
 Pipeline of :func:`relative_pose`: the essential model by pycolmap's 5-point LO-RANSAC on the rays (the

@@ -16,7 +16,7 @@ from ..sphere import pixel_to_bearing
 class Matches:
     """Correspondences between panoramas A and B.
 
-    ``points_*`` are ERP pixel coordinates (N,2) in DESIGN.md §2's convention (pixel centres at +0.5),
+    ``points_*`` are ERP pixel coordinates (N,2) in the convention of :mod:`edm_sfm.sphere` (pixel centres at +0.5),
     ``bearings_*`` the unit vectors (N,3) of those pixels, ``scores`` (N,) in [0, 1] (higher = surer).
     """
 

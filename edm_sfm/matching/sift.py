@@ -58,7 +58,7 @@ class SiftMatcher:
                                edgeThreshold=self.edge_threshold, enable_precise_upscale=self.precise_upscale)
 
     def features(self, rgb: np.ndarray) -> Features:
-        """Keypoints (N,2) in pixels (DESIGN.md §2), RootSIFT descriptors (N,128) and responses of one panorama."""
+        """Keypoints (N,2) in pixels (:mod:`edm_sfm.sphere`), RootSIFT descriptors (N,128) and responses of one panorama."""
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise InputError(f"sift: expected an HxWx3 uint8 RGB image, got {rgb.dtype} {rgb.shape}")
         height, width = rgb.shape[:2]
@@ -68,7 +68,7 @@ class SiftMatcher:
         # The cap applies to the padded image and counts orientations: ask for more, cut after dropping duplicates.
         sift = self._detector(int(np.ceil(2 * self.max_features * padded.shape[1] / width)))
         keypoints = sift.detect(padded, None)
-        # OpenCV puts pixel centres at integers; DESIGN.md §2 at +0.5.
+        # OpenCV puts pixel centres at integers; edm_sfm.sphere at +0.5.
         points = np.array([kp.pt for kp in keypoints], np.float64).reshape(-1, 2) + [0.5 - pad, 0.5]
         response = np.array([kp.response for kp in keypoints], np.float64)
         inside = np.flatnonzero((points[:, 0] >= 0) & (points[:, 0] < width))

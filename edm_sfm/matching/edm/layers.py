@@ -1,7 +1,7 @@
 """Seam-aware building blocks: convolutions, sampling and upsampling on ERP feature maps.
 
 Horizontally an ERP map is periodic (the seam x_n = +-1 joins its left and right edges), so every
-spatial operation pads circularly in width and by replication in height (DESIGN.md §2).
+spatial operation pads circularly in width and by replication in height (:mod:`edm_sfm.sphere`).
 """
 
 from __future__ import annotations

@@ -2,7 +2,8 @@
 
 ``EDM.forward(image_a, image_b)`` matches symmetrically: the batch is run as queries [A; B] against
 references [B; A], so every prediction has batch 2B (first half A→B, second half B→A). ``EDM.match``
-returns the authors' release layout (DESIGN.md §3): warp (B, H, 2W, 4) and certainty (B, H, 2W).
+returns the authors' release layout: warp (B, H, 2W, 4) and certainty (B, H, 2W), the A->B half of the
+width then the B->A half, each warp row (x_A, y_A, x_B, y_B) in network-grid coordinates.
 """
 
 from __future__ import annotations

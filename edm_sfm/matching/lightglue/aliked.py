@@ -7,7 +7,7 @@ map; a score head gives the keypoint score map. Keypoints are local maxima of th
 by a soft-argmax in their 5x5 window; each descriptor is sampled at ``M`` learned offsets around its keypoint
 (the sparse deformable descriptor head) and aggregated by ``M`` learned matrices.
 
-Coordinates: :meth:`Aliked.detect` returns keypoints in pixels with pixel centres at +0.5 (DESIGN.md §2).
+Coordinates: :meth:`Aliked.detect` returns keypoints in pixels with pixel centres at +0.5 (:mod:`edm_sfm.sphere`).
 """
 
 from __future__ import annotations

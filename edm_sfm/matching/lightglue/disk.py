@@ -9,7 +9,7 @@ convolution alone. The last up block gives 129 channels at full resolution: 128 
 heatmap. Keypoints are the heatmap's maxima in 5x5 windows above ``threshold`` (the authors' inference
 protocol), the strongest first; a keypoint's descriptor is the map at its pixel, L2-normalised.
 
-Coordinates: :meth:`Disk.detect` returns keypoints in pixels with pixel centres at +0.5 (DESIGN.md §2).
+Coordinates: :meth:`Disk.detect` returns keypoints in pixels with pixel centres at +0.5 (:mod:`edm_sfm.sphere`).
 """
 
 from __future__ import annotations
