@@ -246,6 +246,8 @@ def _add_localize(sub: argparse._SubParsersAction) -> None:
                    help="the K verified map panoramas with most inliers give the 2D-3D points (default %(default)s)")
     p.add_argument("--candidates", type=int, default=defaults.candidates, metavar="N",
                    help="match and verify the N map panoramas most like the query (default %(default)s)")
+    p.add_argument("--add", action="store_true", help="also register the localised queries into a copy of the map, "
+                   "MAP/localize/sparse/0 (their 2D-3D inliers; bundle adjustment with the map's poses fixed)")
     p.add_argument("--json", action="store_true", help="one JSON object per query on stdout")
     p.set_defaults(func=_cmd_localize)
 
@@ -254,7 +256,8 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     from .sfm.localize import LocalizeOptions, localize
 
     options = LocalizeOptions(top_k=args.top_k, candidates=args.candidates)
-    results = localize(args.map, args.queries, args.images, args.matcher, options, progress=not args.quiet)
+    results = localize(args.map, args.queries, args.images, args.matcher, options, progress=not args.quiet,
+                       add=args.add)
     for r in results:
         if args.json:
             print(json.dumps({k: v for k, v in r.items() if k != "covariance_rotvec_centre"}))

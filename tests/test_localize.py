@@ -69,3 +69,22 @@ def test_bench_localize_leave_one_out(sample, tmp_path):
     result = bench_scene(sample["out_dir"] / "images", sample["poses"], tmp_path, OPTIONS, every=5)
     summary = summarize([result])
     assert summary["queries"] == 2 and summary["localised"] == 2 and summary["right"] == 2, result
+
+
+def test_add_registers_the_query_in_a_new_model_and_keeps_the_old_poses(left_out):
+    import pycolmap
+
+    map_dir, query = left_out
+    (record,) = localize(map_dir, [query], progress=False, add=True)
+    assert record["ok"] and "_registration" not in record
+    old = pycolmap.Reconstruction(str(map_dir / "sparse" / "0"))
+    new = pycolmap.Reconstruction(str(map_dir / "localize" / "sparse" / "0"))
+    assert new.num_reg_images() == old.num_reg_images() + 1 and new.num_points3D() == old.num_points3D()
+    before = {im.name: np.asarray(im.cam_from_world().translation) for im in old.images.values()}
+    for image in new.images.values():
+        if image.name in before:
+            assert np.allclose(np.asarray(image.cam_from_world().translation), before[image.name], atol=1e-9)
+        else:
+            assert image.name == query.name and image.num_points3D >= 20
+            centre = -image.cam_from_world().rotation.matrix().T @ np.asarray(image.cam_from_world().translation)
+            assert np.linalg.norm(centre - np.asarray(record["centre"])) < 0.05

@@ -268,6 +268,9 @@ def localize_one(lmap: Map, matching: _Matching, query: ImageInfo, options: Loca
     covariance = _covariance(found, rays[inliers], points[inliers], sources[inliers])
     R, t = found
     quaternion = pycolmap.Rotation3d(R).quat  # x, y, z, w
+    _, first = np.unique(point_ids[inliers], return_index=True)  # one observation per 3D point
+    registration = {"name": query.name, "size": (query.width, query.height), "pose": found,
+                    "pixels": pixels[inliers][first], "point_ids": point_ids[inliers][first]}
     return {"name": query.name, "ok": True, "reason": "ok",
             "cam_from_world": {"quaternion_wxyz": [float(quaternion[3]), *map(float, quaternion[:3])],
                                "translation": [float(v) for v in t]},
@@ -276,15 +279,19 @@ def localize_one(lmap: Map, matching: _Matching, query: ImageInfo, options: Loca
             "covariance_rotvec_centre": np.round(covariance, 12).tolist(),
             "sigma_position": float(np.sqrt(max(np.linalg.eigvalsh(covariance[3:, 3:]).max(), 0.0))),
             "sigma_rotation_deg": float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(covariance[:3, :3]).max(), 0.0)))),
-            "seconds": round(time.perf_counter() - start, 3), "seconds_matching": round(seconds_matching, 3)}
+            "seconds": round(time.perf_counter() - start, 3), "seconds_matching": round(seconds_matching, 3),
+            "_registration": registration}
 
 
 def localize(map_dir: str | Path, queries: list[str | Path], images: str | Path | None = None,
-             matcher: str | None = None, options: LocalizeOptions | None = None, progress: bool = True) -> list[dict]:
+             matcher: str | None = None, options: LocalizeOptions | None = None, progress: bool = True,
+             add: bool = False) -> list[dict]:
     """Localise query panoramas (files and / or folders) against the model in ``map_dir`` (a ``reconstruct``
     output, or a COLMAP model folder with ``images``); one record per query (``ok``, ``reason``,
     ``cam_from_world`` in the map's frame, ``centre``, ``inliers``, ``matched_with``, ``sigma_position``,
-    ``sigma_rotation_deg``, ``seconds``), also written to ``MAP/localize/{poses.txt,results.json}``."""
+    ``sigma_rotation_deg``, ``seconds``), also written to ``MAP/localize/{poses.txt,results.json}``. ``add``:
+    also register the localised ones into a copy of the map, ``MAP/localize/sparse/0``
+    (:mod:`edm_sfm.sfm.map_update`)."""
     options = options or LocalizeOptions()
     for flag, value in (("--top-k", options.top_k), ("--candidates", options.candidates)):
         if value < 1:
@@ -295,6 +302,15 @@ def localize(map_dir: str | Path, queries: list[str | Path], images: str | Path 
     results = [localize_one(lmap, matching, info, options)
                for info in tqdm(infos, desc="localize", unit="query", disable=not progress)]
     out = lmap.folder / "localize"
+    registrations = [r.pop("_registration") for r in results if "_registration" in r]
+    if add:
+        from .map_update import add_queries
+
+        out.mkdir(parents=True, exist_ok=True)
+        model_dir = lmap.folder / "sparse" / "0" if (lmap.folder / "sparse" / "0").is_dir() else lmap.folder
+        added = add_queries(model_dir, registrations, out)
+        logging.getLogger(__name__).info("added %d queries (%d observations) -> %s", added["added"],
+                                         added["observations"], added["model"])
     write_json(out / "results.json", results)
     with atomic_path(out / "poses.txt") as tmp:
         lines = [" ".join([r["name"], *(f"{v:.9g}" for v in r["cam_from_world"]["quaternion_wxyz"]),
