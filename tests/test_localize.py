@@ -88,3 +88,19 @@ def test_add_registers_the_query_in_a_new_model_and_keeps_the_old_poses(left_out
             assert image.name == query.name and image.num_points3D >= 20
             centre = -image.cam_from_world().rotation.matrix().T @ np.asarray(image.cam_from_world().translation)
             assert np.linalg.norm(centre - np.asarray(record["centre"])) < 0.05
+
+
+def test_a_map_made_by_colmap_itself_localises_with_images_given(left_out, tmp_path):
+    import pycolmap
+
+    map_dir, query = left_out
+    images = map_dir.parent / "images"
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = "EQUIRECTANGULAR"
+    pycolmap.extract_features(tmp_path / "database.db", images, camera_mode=pycolmap.CameraMode.SINGLE,
+                              reader_options=reader)
+    pycolmap.match_exhaustive(tmp_path / "database.db")
+    models = pycolmap.incremental_mapping(tmp_path / "database.db", images, tmp_path / "sparse")
+    assert models and max(m.num_reg_images() for m in models.values()) >= 5
+    (record,) = localize(tmp_path / "sparse" / "0", [query], images=images, progress=False)
+    assert record["ok"] and record["inliers"] >= 20, record["reason"]
