@@ -279,6 +279,9 @@ def _global_poses(database_path: Path, options: GtsamMapperOptions,
     graph = load_view_graph(database_path, options.min_inliers)
     loaded = len(graph.edges)
     removed = prune_by_cycles(graph, options.cycle_max_error_deg)
+    if removed:
+        log.debug("gtsam mapper: the rotation-cycle check removed %d pairs: %s", len(removed),
+                  ", ".join(f"{graph.names[i]}-{graph.names[j]}" for i, j in removed))
     kept, groups = solvable_component(graph)
     keep_nodes(graph, kept)
     stages.done("view_graph", images=len(graph.names), pairs=loaded, cycle_outliers=len(removed),

@@ -20,6 +20,7 @@ least one of the image's verified pairs (rotation and baseline direction), an in
 
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass
 
@@ -31,6 +32,8 @@ from edm_sfm.colmap.database import ErpDatabase
 from edm_sfm.geometry import rotation_angle_deg, triangulate_rays
 from edm_sfm.sfm.tracks import Poses, Tracks, keypoint_tracks
 from edm_sfm.sfm.view_graph import ViewGraph
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -204,11 +207,14 @@ def resect_missing(database_path: str | os.PathLike, full: ViewGraph, graph: Vie
         pose = pose_from_points(image, pixels, points, cameras[image], _candidate_rotations(image, full, poses),
                      rotations.get(image), options)
         if pose is None:
+            log.debug("resection: %s not posed: no candidate fits its %d 2D-3D points", full.names[image], len(pixels))
             continue
         trial = {**poses, image: pose}
         if not any(agrees(edge, trial, options.max_edge_error_deg) for (i, j), edge in full.edges.items()
                    if image in (i, j) and i in trial and j in trial):
+            log.debug("resection: %s not posed: its pose contradicts all its verified pairs", full.names[image])
             continue  # the 2D-3D fit contradicts every verified pair it came from: a wrong pose
+        log.debug("resection: %s posed from %d 2D-3D points", full.names[image], len(pixels))
         poses[image] = pose
         added.append(image)
     for (i, j), edge in full.edges.items():
