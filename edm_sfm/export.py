@@ -10,9 +10,11 @@ each posed as ``view_from_world = view_from_pano @ pano_from_world``. Formats:
   where they fall; ``DEST/masks/`` when the map masked a tripod (COLMAP style, 0 = ignore);
 - ``nerfstudio``: the same views and ``DEST/transforms.json`` (camera-to-world in OpenGL axes: x right, y up,
   z back; ``fl_x fl_y cx cy w h`` per frame) with ``ply_file_path`` pointing at the points;
+- ``cubemap``: ``DEST/cubemaps/<panorama>/<face>.jpg`` (six 90° faces) and ``DEST/cubemaps.json`` (each
+  face's pose and intrinsics);
 - ``ply``: the coloured points (``--points dense``: the dense cloud of ``edm-sfm dense``).
 
-Not yet: the cubemap layout, the dense points in
+Not yet: the dense points in
 the COLMAP export, the equirectangular nerfstudio variant.
 """
 
@@ -36,7 +38,7 @@ from .images import read_rgb
 from .sphere import CUBE_FACES, look_rotation, pinhole_intrinsics, pinhole_view
 from .viz import write_rgb
 
-FORMATS = ("colmap-pinhole", "nerfstudio", "ply")
+FORMATS = ("colmap-pinhole", "nerfstudio", "cubemap", "ply")
 OPENGL_FROM_OPENCV = np.diag([1.0, -1.0, -1.0])
 
 
@@ -91,6 +93,8 @@ def export(out: str | Path, dest: str | Path, fmt: str = "colmap-pinhole", views
         write_points_ply(model, cloud)
     if fmt == "ply":
         return {"format": fmt, "points": str(cloud)}
+    if fmt == "cubemap":
+        return _cubemaps(model, images, dest, size, progress)
 
     rig = view_set(views)
     K = pinhole_intrinsics((size, size), fov_deg)
@@ -172,6 +176,29 @@ def _add_views(model: pycolmap.Reconstruction, exported: pycolmap.Reconstruction
         for image_id, k in elements:
             track.add_element(image_id, k)
         exported.add_point3D(xyz[point], track, model.points3D[ids[point]].color)
+
+
+def _cubemaps(model: pycolmap.Reconstruction, images: Path, dest: Path, size: int, progress: bool) -> dict:
+    """``DEST/cubemaps/<stem>/<face>.jpg`` (90° faces) and ``DEST/cubemaps.json``: per panorama and face the
+    pose (cam_from_world: ``rotation`` 3x3, ``translation``) and the intrinsics ``K``."""
+    faces, K = view_set("cube"), pinhole_intrinsics((size, size), 90.0)
+    record = {"K": K.tolist(), "size": size, "panoramas": {}}
+    panoramas = sorted((im for im in model.images.values() if im.has_pose), key=lambda im: im.name)
+    for pano in tqdm(panoramas, desc="cubemaps", unit="panorama", disable=not progress):
+        rgb, pose = read_rgb(images / pano.name), pano.cam_from_world()
+        R_pano, t_pano = np.asarray(pose.rotation.matrix()), np.asarray(pose.translation)
+        folder = dest / "cubemaps" / safe_name(pano.name)
+        folder.mkdir(parents=True, exist_ok=True)
+        entry = {}
+        for face in faces:
+            picture, _ = pinhole_view(rgb, face.erp_from_view, (size, size), 90.0, cv2.INTER_CUBIC)
+            write_rgb(folder / f"{face.name}.jpg", picture)
+            entry[face.name] = {"file": f"cubemaps/{folder.name}/{face.name}.jpg",
+                                "rotation": (face.erp_from_view.T @ R_pano).tolist(),
+                                "translation": (face.erp_from_view.T @ t_pano).tolist()}
+        record["panoramas"][pano.name] = entry
+    write_json(dest / "cubemaps.json", record)
+    return {"format": "cubemap", "views": 6 * len(panoramas), "panoramas": len(panoramas)}
 
 
 def _rig(views: list[View], cameras: dict[str, pycolmap.Camera]) -> pycolmap.Rig:

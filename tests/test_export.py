@@ -85,3 +85,17 @@ def test_export_without_a_model_is_one_line_exit_2(tmp_path, capsys):
     assert main(["export", str(tmp_path), str(tmp_path / "out")]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and "no model" in lines[0]
+
+
+def test_cubemaps_are_six_faces_posed_about_the_panorama(model, tmp_path):
+    rec_dir, _ = model
+    summary = export(rec_dir, tmp_path / "cm", "cubemap", size=64, progress=False)
+    record = json.loads((tmp_path / "cm" / "cubemaps.json").read_text())
+    original = pycolmap.Reconstruction(str(rec_dir / "sparse" / "0"))
+    assert summary["views"] == 6 * original.num_reg_images() == 6 * len(record["panoramas"])
+    faces = {v.name: v for v in view_set("cube")}
+    for image in original.images.values():
+        for face, entry in record["panoramas"][image.name].items():
+            assert cv2.imread(str(tmp_path / "cm" / entry["file"])).shape == (64, 64, 3)
+            R = np.asarray(entry["rotation"])
+            assert np.allclose(faces[face].erp_from_view @ R, image.cam_from_world().rotation.matrix(), atol=1e-9)
