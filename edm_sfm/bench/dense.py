@@ -71,7 +71,8 @@ def depth_absrel(depth_dir: Path, truth_dir: Path, scale: float) -> float:
         if path.name.endswith(".confidence.npy"):
             continue
         ours = np.load(path) * scale
-        truth = np.load(truth_dir / path.name)
+        image = path.name.removesuffix(".npy")  # the dense outputs are named by the whole image name
+        truth = np.load(truth_dir / f"{Path(image).stem}.npy")  # the data engine's by its stem
         truth = cv2.resize(truth, (ours.shape[1], ours.shape[0]), interpolation=cv2.INTER_NEAREST)
         both = (ours > 0) & (truth > 0)
         if both.any():
