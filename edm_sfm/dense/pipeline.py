@@ -3,9 +3,9 @@
 For each registered panorama (poses from ``OUT/sparse/0``), its most covisible partners (shared 3-D
 points) are matched densely; each pair's warp is refined along its epipolar arcs by photometric
 correlation (``epipolar.py``) and triangulated on rays, the pair depths are fused where
-at least two pairs agree, and the fused depth is written to ``OUT/dense/depth/<image file name>.npy`` (with
-``<image file name>.confidence.npy`` and a colourised ``<image file name>.png``). A panorama whose depth exists is skipped, so
-a re-run resumes. Finally all depth maps are streamed into ``OUT/dense/points.ply`` and ``mesh.ply``.
+at least two pairs agree, and the fused depth is written to ``OUT/dense/depth/<image file name>.npy``
+(with ``<image file name>.confidence.npy`` and a colourised ``<image file name>.png``). A panorama whose
+depth exists is skipped, so a re-run resumes. Finally all depth maps are streamed into ``OUT/dense/points.ply`` and ``mesh.ply``.
 """
 
 from __future__ import annotations
