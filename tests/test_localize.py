@@ -37,7 +37,8 @@ def test_a_left_out_panorama_is_posed_where_it_was(sample, left_out):
     (record,) = localize(map_dir, [query], progress=False)
     assert record["ok"], record["reason"]
     error = _error(record, map_dir / "sparse" / "0", sample["poses"])
-    assert error["position_m"] < 0.01 * sample["scene_extent"] and error["rotation_deg"] < 0.5, error
+    # measured at 512 wide: 8.3 mm (0.1 % of the 8.3 m room) and 0.04 degrees
+    assert error["position_m"] < 0.003 * sample["scene_extent"] and error["rotation_deg"] < 0.15, error
     assert record["inliers"] >= 20 and len(record["matched_with"]) >= 2 and record["sigma_position"] > 0
     lines = (map_dir / "localize" / "poses.txt").read_text().split()
     assert lines[0] == query.name and len(lines) == 8
