@@ -21,8 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from edm_sfm.colmap.mapping import registered_poses
-from edm_sfm.data.generate import load_poses, scene_dirs
-from edm_sfm.errors import InputError
+from edm_sfm.data.generate import dataset_scenes, load_poses
 from edm_sfm.evaluation import camera_center, world_rotation_offset
 from edm_sfm.geometry import rotation_angle_deg
 from edm_sfm.images import scan_paths
@@ -133,11 +132,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
-    if not args.dataset.is_dir():
-        raise InputError(f"{args.dataset}: no such folder")
-    scenes = scene_dirs(args.dataset)[: args.scenes]
-    if not scenes:
-        raise InputError(f"{args.dataset}: no scenes of `edm-sfm data synth` in it")
+    scenes = dataset_scenes(args.dataset, args.scenes)
     options = ReconstructOptions(matcher=args.matcher, max_size=args.max_size)
     results = [bench_scene(scene / "images", load_poses(scene), args.work / scene.name, options, args.every,
                            args.unrelated if k == 0 else []) for k, scene in enumerate(scenes)]

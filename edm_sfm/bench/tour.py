@@ -19,7 +19,7 @@ import numpy as np
 
 from edm_sfm.bench.sfm import MAPPERS, run_one, score
 from edm_sfm.bench.two_view import parse_matcher_spec
-from edm_sfm.data.generate import load_poses, scene_dirs
+from edm_sfm.data.generate import dataset_scenes, load_poses
 from edm_sfm.errors import InputError
 from edm_sfm.fileio import safe_name
 from edm_sfm.images import scan_folder
@@ -121,11 +121,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
-    if not args.dataset.is_dir():
-        raise InputError(f"{args.dataset}: no such folder")
-    scenes = scene_dirs(args.dataset)[: args.scenes]
-    if not scenes:
-        raise InputError(f"{args.dataset}: no scenes of `edm-sfm data synth` in it")
+    scenes = dataset_scenes(args.dataset, args.scenes)
     matchers = [m for item in args.matchers for m in ([item] if ":" in item else item.split(",")) if m]
     mappers = [m for m in args.mappers.split(",") if m]
     for mapper in mappers:

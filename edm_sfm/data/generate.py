@@ -33,6 +33,7 @@ from edm_sfm.data import correspondence as corr
 from edm_sfm.data import layouts
 from edm_sfm.data import synthetic as syn
 from edm_sfm.data import textures as tx
+from edm_sfm.errors import InputError
 
 FORMAT_VERSION = 2  # 2: ambient occlusion on a coarser grid, more suites and corridors
 
@@ -185,6 +186,17 @@ def scene_dirs(root: str | os.PathLike) -> list[Path]:
     if (root / "pairs.txt").exists():
         return [root]
     return sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".") and (p / "pairs.txt").exists())
+
+
+def dataset_scenes(root: str | os.PathLike, limit: int | None = None) -> list[Path]:
+    """:func:`scene_dirs` of a folder given on the command line (the first ``limit``), or InputError."""
+    root = Path(root)
+    if not root.is_dir():
+        raise InputError(f"{root}: no such folder")
+    scenes = scene_dirs(root)[:limit]
+    if not scenes:
+        raise InputError(f"{root}: no scenes of `edm-sfm data synth` in it")
+    return scenes
 
 
 def load_poses(scene_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
