@@ -29,7 +29,8 @@ and a sparse pose far above any chance count skips the null altogether. A model 
 holds its own sample (5) and the matches that fall in its threshold band by chance (the band is
 ``sin(threshold)`` of the sphere), and RANSAC's choice of the best of many models adds to that: on the 300
 posed pairs of ``edm-sfm bench sift``'s six textureless tours the null stayed below 2.5x ``5 + n sin(threshold)``
-(median 1.4x). A pose with ``null_skip`` times that count, times ``sparse_lift``, passes the chance test
+(median 1.4x), and on 18 posed real pairs (the stella and SPHORB outdoor pairs, six CC0 Poly Haven panoramas
+against turned copies; SIFT and ALIKED at 1024 wide) below 1.3x. A pose with ``null_skip`` times that count, times ``sparse_lift``, passes the chance test
 without it (``stats["chance_bound"]`` instead of ``chance_inliers``).
 
 The thresholds were chosen on ``edm-sfm bench verify`` (SIFT and EDM; rendered walk-throughs, Replica and CC0

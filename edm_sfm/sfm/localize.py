@@ -210,8 +210,8 @@ def localize_one(lmap: Map, matching: _Matching, query: ImageInfo, options: Loca
              for name, image in ((im.name, im) for im in lmap.model.images.values() if im.has_pose)}
     verified = []
     for name in matching.candidates(query, options.candidates):
-        matches, width = matching.match(query, lmap.infos[name])
-        threshold = lmap.options.max_error_px * 360.0 / width
+        matches, matching_width = matching.match(query, lmap.infos[name])  # the query's width: the same each time
+        threshold = lmap.options.max_error_px * 360.0 / matching_width
         pose, verdict = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, threshold,
                                        lmap.options.min_inliers, **verify_traits(matching.matcher))
         if verdict.accepted:
@@ -251,7 +251,7 @@ def localize_one(lmap: Map, matching: _Matching, query: ImageInfo, options: Loca
                                                   query.height)
     # each pair's pose is map_from_query: the query's rotation is its transpose times the map image's
     rotations = [pose.rotation.T @ poses[name][0] for _, name, pose, _ in verified]
-    threshold_px = options.max_error_px or lmap.options.max_error_px * query.width / width
+    threshold_px = options.max_error_px or lmap.options.max_error_px * query.width / matching_width
     resection = ResectionOptions(min_inliers=options.min_inliers, max_error_px=threshold_px)
     found = pose_from_points(0, pixels, points, camera, rotations, None, resection)
     if found is None:
