@@ -356,6 +356,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     from .bench.dense import register as register_dense
+    from .bench.edm_stages import register as register_edm_stages
+    from .bench.features import register as register_features
     from .bench.localize import register as register_localize
     from .bench.sfm import register as register_sfm
     from .bench.sift import register as register_sift
@@ -374,6 +376,8 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     register_sift(benches)
     register_verify(benches)
     register_localize(benches)
+    register_edm_stages(benches)
+    register_features(benches)
 
 
 def _quiet_colmap(verbose: bool) -> None:

@@ -7,6 +7,7 @@ Every non-hidden file in an image folder must be a decodable 2:1 (±1 px) image;
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -149,3 +150,17 @@ def mask_lookup(mask: np.ndarray, points: np.ndarray) -> np.ndarray:
     cols = np.clip(np.floor(points[:, 0]).astype(np.int64), 0, width - 1)
     rows = np.clip(np.floor(points[:, 1]).astype(np.int64), 0, height - 1)
     return mask[rows, cols]
+
+
+def parse_size(text: str, multiple: int = 1, option: str = "--size") -> tuple[int, int]:
+    """``"640x320"`` -> (640, 320): an ERP size (twice as wide as high), both sides multiples of ``multiple``;
+    InputError naming ``option`` otherwise."""
+    match = re.fullmatch(r"(\d+)[xX](\d+)", text.strip())
+    if not match:
+        raise InputError(f"{option} must look like 640x320, not {text!r}")
+    width, height = int(match.group(1)), int(match.group(2))
+    if width != 2 * height or width < 16:
+        raise InputError(f"{option} {text}: an equirectangular image is twice as wide as high (e.g. 640x320)")
+    if width % multiple or height % multiple:
+        raise InputError(f"{option} {text}: both sides must be multiples of {multiple}")
+    return width, height

@@ -17,6 +17,7 @@ import numpy as np
 from edm_sfm.data import layouts
 from edm_sfm.data import synthetic as syn
 from edm_sfm.data.generate import SynthConfig
+from edm_sfm.images import parse_size
 
 
 def benchmark(width: int = 640, height: int = 320, frames: int = 20, scenes: int = 4, threads: int | None = None,
@@ -50,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenes", type=int, default=4)
     p.add_argument("--threads", type=int, default=None)
     args = p.parse_args(argv)
-    width, height = (int(v) for v in args.size.lower().split("x"))
+    width, height = parse_size(args.size)
     r = benchmark(width, height, args.frames, args.scenes, args.threads)
     print(f"{r['fps']:.2f} frames/s ({r['ms_per_frame']:.0f} ms/frame) at {width}x{height}, {r['frames']} frames, "
           f"{r['threads']} threads, {r['cpu_ms_per_frame']:.0f} CPU-ms/frame (all threads), scene build "

@@ -71,16 +71,10 @@ def pair_overlap(depth_a: np.ndarray, depth_b: np.ndarray, pose_a, pose_b) -> fl
     return overlap(depth_a, depth_b, pose_a, pose_b)
 
 
-def _scene_poses(scene: Path) -> dict:
-    if (scene / "poses.json").exists():
-        from ..data.synthetic import load_poses
+def _poses(scene: Path) -> dict:
+    from ..data.generate import scene_poses  # cv2 and the renderer's modules: only when benchmarking
 
-        return load_poses(scene)
-    if (scene / "sparse").is_dir():
-        from ..data.generate import load_poses as load_sparse
-
-        return load_sparse(scene)
-    raise InputError(f"{scene}: no poses.json or sparse/ model with the true poses")
+    return scene_poses(scene)
 
 
 def _scenes(dataset: Path) -> list[Path]:
@@ -112,7 +106,7 @@ def load_pairs(dataset: str | Path, window: int = 2, min_overlap: float = 0.3) -
         names = sorted(p.name for p in (scene / "images").iterdir() if not p.name.startswith("."))
         candidates = [(a, b) for i, a in enumerate(names) for b in names[i + 1:i + 1 + window]]
         depth = scene / "depth"
-        poses = _scene_poses(scene) if depth.is_dir() and min_overlap > 0 else None
+        poses = _poses(scene) if depth.is_dir() and min_overlap > 0 else None
         for a, b in candidates:
             da, db = depth / (Path(a).stem + ".npy"), depth / (Path(b).stem + ".npy")
             if poses is not None and da.exists() and db.exists():
@@ -155,7 +149,7 @@ def run_two_view(dataset: str | Path, matchers: dict[str, object], window: int =
     pairs = pairs[:max_pairs] if max_pairs else pairs
     if not pairs:
         raise InputError(f"{dataset}: no pairs to benchmark")
-    poses = {scene: _scene_poses(scene) for scene in {p[0] for p in pairs}}
+    poses = {scene: _poses(scene) for scene in {p[0] for p in pairs}}
     images: dict[Path, np.ndarray] = {}
     results = {"dataset": str(dataset), "pairs": len(pairs), "matchers": {}}
     min_y = math.cos(math.radians(mask_nadir_deg)) if mask_nadir_deg > 0 else 2.0  # bearing y points down

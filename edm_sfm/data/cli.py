@@ -7,7 +7,6 @@
 from __future__ import annotations
 
 import argparse
-import re
 import time
 from pathlib import Path
 
@@ -16,16 +15,6 @@ import numpy as np
 from edm_sfm.errors import InputError
 
 HISTOGRAM_BINS = np.linspace(0.0, 1.0, 11)
-
-
-def _size(text: str) -> tuple[int, int]:
-    match = re.fullmatch(r"(\d+)[xX](\d+)", text.strip())
-    if not match:
-        raise InputError(f"--size must look like 640x320, not {text!r}")
-    width, height = int(match.group(1)), int(match.group(2))
-    if width != 2 * height or width < 16:
-        raise InputError(f"--size {text}: an equirectangular image is twice as wide as high (e.g. 640x320)")
-    return width, height
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -99,6 +88,10 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--copies", type=int, default=3, help="turned copies per panorama (default %(default)s)")
     p.add_argument("--max-tilt", type=float, default=30.0, metavar="DEG", help="pitch and roll limit (default %(default)s)")
     p.add_argument("--max-size", type=int, default=1024, metavar="PX", help="width of the scenes (default %(default)s)")
+    p.add_argument("--capture", action="store_true",
+                   help="see every view through one 360° camera: a tripod fixed at the nadir, vignetting, the lens "
+                   "seam, blur (the data engine's empty-home camera) besides exposure, noise and JPEG")
+    p.add_argument("--seed", type=int, default=0, help="other turns and camera effects (default %(default)s)")
     p.set_defaults(func=_cmd_rotations)
     return data
 
@@ -108,7 +101,7 @@ def _cmd_rotations(args: argparse.Namespace) -> int:
 
     if args.copies < 1:
         raise InputError(f"--copies {args.copies}: must be at least 1")
-    scenes = convert_rotations(args.src, args.out, args.copies, args.max_tilt, args.max_size)
+    scenes = convert_rotations(args.src, args.out, args.copies, args.max_tilt, args.max_size, args.capture, args.seed)
     _say(args, f"{args.out}: {len(scenes)} scenes of {args.copies + 1} views")
     return 0
 
@@ -143,7 +136,9 @@ def _format_histogram(overlaps: list[float]) -> str:
 def _cmd_synth(args: argparse.Namespace) -> int:
     from edm_sfm.data.generate import SynthConfig, synthesize
 
-    width, height = _size(args.size)
+    from ..images import parse_size
+
+    width, height = parse_size(args.size)
     if args.scenes < 1 or args.views_per_scene < 2:
         raise InputError("--scenes must be >= 1 and --views-per-scene >= 2")
     config = SynthConfig(views=args.views_per_scene, width=width, height=height, seed=args.seed, split=args.split,

@@ -76,14 +76,15 @@ def gt_warp(depth_a: np.ndarray, depth_b: np.ndarray, cam_a_from_world: Any, cam
     R, t = relative_pose(cam_a_from_world, cam_b_from_world)
     bearings, own = _grids(width, height)
     points_b = (bearings * depth_a[..., None]) @ R.T.astype(np.float32) + t.astype(np.float32)
-    grid_b = sphere.bearing_to_grid(points_b).astype(np.float32)
     valid_a = depth_a > 0
+    with np.errstate(invalid="ignore"):  # depth 0 under a pure rotation: a point at B's centre, no direction
+        grid_b = sphere.bearing_to_grid(points_b).astype(np.float32)
+    grid_b = np.where(valid_a[..., None], grid_b, own)  # no surface: a finite stand-in
     range_b = np.linalg.norm(points_b, axis=-1)
     sampled = _sample_nearest(depth_b, grid_b)
     with np.errstate(divide="ignore", invalid="ignore"):
         certain = valid_a & (sampled > 0) & (np.abs(range_b - sampled) < tolerance * sampled)
-    flow = np.where(valid_a[..., None], grid_b, own).astype(np.float32)
-    return flow, certain
+    return grid_b.astype(np.float32), certain
 
 
 def overlap_one_way(depth_a: np.ndarray, depth_b: np.ndarray, cam_a_from_world: Any, cam_b_from_world: Any) -> float:

@@ -15,7 +15,7 @@ import torch
 
 from edm_sfm import sphere
 from edm_sfm.data import correspondence as corr
-from edm_sfm.data.generate import load_poses, read_pairs, scene_dirs
+from edm_sfm.data.generate import read_pairs, scene_dirs, scene_poses
 from edm_sfm.errors import InputError
 
 
@@ -75,7 +75,7 @@ class PairDataset(torch.utils.data.Dataset):
         for scene in scene_dirs(self.root):
             chosen = [(scene, a, b, o) for a, b, o in read_pairs(scene / "pairs.txt") if o >= min_overlap]
             if chosen:
-                self._poses[scene] = load_poses(scene)
+                self._poses[scene] = scene_poses(scene)
                 self.pairs += chosen
         if not self.pairs:
             raise InputError(f"no pairs with overlap >= {min_overlap} under {self.root}")
@@ -118,3 +118,37 @@ class PairDataset(torch.utils.data.Dataset):
                 "depth_a": f32(depth_a), "depth_b": f32(depth_b), "rotation": f32(R), "translation": f32(t),
                 "name_a": f"{scene.name}/{name_a}", "name_b": f"{scene.name}/{name_b}",
                 "shift_a": torch.tensor(shifts[0]), "shift_b": torch.tensor(shifts[1])}
+
+
+class MixedPairs(torch.utils.data.Dataset):
+    """Several pair datasets drawn in fixed shares: item ``k`` of the mix is a fixed item of one of them.
+
+    ``shares[i]`` is the fraction of the mix's items that come from ``datasets[i]`` (normalised; None: in
+    proportion to their sizes, i.e. plain concatenation). The mix has as many items as the datasets together;
+    a dataset with a larger share than its size repeats its items (each as often as the others, within one),
+    one with a smaller share gives a fixed spread subset. So a small set of real-photo pairs can make a
+    quarter of every epoch, i.e. about one pair of each batch of four."""
+
+    def __init__(self, datasets: list[torch.utils.data.Dataset], shares: list[float] | None = None) -> None:
+        if not datasets:
+            raise InputError("no datasets to mix")
+        sizes = [len(d) for d in datasets]
+        if shares is None:
+            shares = [float(s) for s in sizes]
+        if len(shares) != len(datasets) or any(s < 0 for s in shares) or not sum(shares):
+            raise InputError(f"shares {shares}: give one non-negative share per dataset, not all zero")
+        total = sum(sizes)
+        counts = np.floor(np.asarray(shares, np.float64) / sum(shares) * total).astype(int)
+        counts[int(np.argmax(shares))] += total - int(counts.sum())  # the rounding rest to the largest share
+        self.datasets = datasets
+        self.index: list[tuple[int, int]] = []
+        for which, (count, size) in enumerate(zip(counts, sizes)):
+            # spread over the dataset: with count < size every (size / count)-th item, else every item in turn
+            self.index += [(which, int(k * size // count) if count < size else k % size) for k in range(count)]
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, index: int) -> dict:
+        which, item = self.index[index]
+        return self.datasets[which][item]

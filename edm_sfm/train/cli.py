@@ -14,6 +14,8 @@ EPILOG = """examples:
   edm-sfm train data/synthetic runs/small --resume          continue from runs/small/checkpoints/last.pt
   edm-sfm train data/synthetic runs/v1 --init runs/small/model.safetensors --min-stride 4
                                    fine-tune from a model, training strides 32..4 only (about 3x faster a step)
+  edm-sfm train data/empty-home data/rotations runs/v3 --shares 3 1 --init runs/v2/model.safetensors --min-stride 4
+                                   three quarters rendered pairs, a quarter real-photo rotation pairs
   edm-sfm train data/synthetic runs/v2 --init runs/v1/model.safetensors --train-strides 2,1 --regression robust
                                    train only the stride-2 and stride-1 refiners (the rest frozen), with the
                                    robust end-point loss instead of the paper's 1 - cos"""
@@ -29,8 +31,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               "AdamW with two learning rates and azimuth-roll augmentation. Writes OUT/log.csv, "
                               "OUT/checkpoints/last.pt and OUT/model.safetensors.",
                               epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("data", type=Path, help="pair dataset root (edm_sfm.data.dataset.PairDataset)")
+    p.add_argument("data", type=Path, nargs="+", help="pair dataset roots (edm_sfm.data.dataset.PairDataset: "
+                   "data synth, data rotations or data replica folders); several are mixed, see --shares")
     p.add_argument("out", type=Path, help="run folder")
+    p.add_argument("--shares", type=float, nargs="+", default=None, metavar="S",
+                   help="with several DATA: the share of each in every epoch, e.g. 3 1 for a quarter from the second "
+                   "(default: in proportion to their pairs)")
     p.add_argument("--model", choices=("small", "paper"), default=d.model)
     p.add_argument("--steps", type=int, default=d.steps)
     p.add_argument("--batch-size", type=int, default=d.batch_size)
@@ -89,7 +95,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.size[0] % 32 or args.size[1] % 32:
         raise InputError(f"--size {args.size[0]} {args.size[1]}: both must be multiples of 32")
     try:
-        from ..data.dataset import PairDataset
+        from ..data.dataset import MixedPairs, PairDataset
     except ImportError as error:
         raise InputError(f"the pair dataset reader is not available: {error}") from error
     config = TrainConfig(
@@ -98,9 +104,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
         roll_augment=not args.no_roll, init=args.init, xfeat_weights=args.xfeat_weights,
         checkpoint_every=args.checkpoint_every, log_every=args.log_every, log_format=args.log_format,
         workers=args.workers, time_limit_s=args.time_limit, min_stride=args.min_stride,
-        lr_schedule=args.lr_schedule, train_strides=args.train_strides, regression=args.regression, extra={"data": str(args.data), "size": list(args.size)})
+        lr_schedule=args.lr_schedule, train_strides=args.train_strides, regression=args.regression, extra={"data": [str(d) for d in args.data], "shares": args.shares, "size": list(args.size)})
+    if args.shares is not None and len(args.shares) != len(args.data):
+        raise InputError(f"--shares: {len(args.shares)} given for {len(args.data)} datasets")
     # the loop rolls deterministically per (seed, step) so that a resumed run continues identically
-    dataset = PairDataset(args.data, size=tuple(args.size), roll_augment=False, seed=args.seed)
+    parts = [PairDataset(d, size=tuple(args.size), roll_augment=False, seed=args.seed) for d in args.data]
+    dataset = parts[0] if len(parts) == 1 and args.shares is None else MixedPairs(parts, args.shares)
     summary = train(config, dataset, resume=args.resume, progress=not args.quiet)
     print(json.dumps(summary))
     return 0
