@@ -238,3 +238,15 @@ def test_export_a_checkpoint_as_weights(tmp_path):
     mid, final = load_model(tmp_path / "mid.safetensors"), load_model(tmp_path / "run" / "model.safetensors")
     assert step == 2 and mid.config.size == (W, H) == final.config.size
     assert all(torch.equal(v, final.state_dict()[k]) for k, v in mid.state_dict().items())
+
+
+def test_snapshots_keep_the_weights_of_every_n_steps(tmp_path):
+    data = [roll_item(32, 0), roll_item(64, 1)]
+    train(_config(tmp_path / "run", 4, snapshot_every=2), data, progress=False)
+    snaps = sorted((tmp_path / "run" / "snapshots").iterdir())
+    assert [p.name for p in snaps] == ["step_000002.safetensors", "step_000004.safetensors"]
+    final, second = load_model(tmp_path / "run" / "model.safetensors"), load_model(snaps[1])
+    assert second.config.size == (W, H)  # a snapshot is a matcher at the training resolution
+    assert all(torch.equal(a, b) for a, b in zip(final.state_dict().values(), second.state_dict().values()))
+    first = load_model(snaps[0])
+    assert not all(torch.equal(a, b) for a, b in zip(first.state_dict().values(), second.state_dict().values()))

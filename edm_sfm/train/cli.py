@@ -64,6 +64,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--no-roll", action="store_true", help="no azimuth-roll augmentation")
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
+    p.add_argument("--snapshot-every", type=int, default=d.snapshot_every, metavar="N",
+                   help="also keep the weights every N steps in OUT/snapshots/ to pick the best on validation "
+                   "(default: only the last)")
     p.add_argument("--log-every", type=int, default=d.log_every)
     p.add_argument("--log-format", choices=("csv", "json"), default=d.log_format)
     p.add_argument("--workers", type=int, default=d.workers, help="data-loading processes")
@@ -102,7 +105,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         out=str(args.out), model=args.model, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
         lr_encoder=args.lr_encoder, weight_decay=args.weight_decay, seed=args.seed, device=args.device, amp=args.amp,
         roll_augment=not args.no_roll, init=args.init, xfeat_weights=args.xfeat_weights,
-        checkpoint_every=args.checkpoint_every, log_every=args.log_every, log_format=args.log_format,
+        checkpoint_every=args.checkpoint_every, snapshot_every=args.snapshot_every, log_every=args.log_every, log_format=args.log_format,
         workers=args.workers, time_limit_s=args.time_limit, min_stride=args.min_stride,
         lr_schedule=args.lr_schedule, train_strides=args.train_strides, regression=args.regression, extra={"data": [str(d) for d in args.data], "shares": args.shares, "size": list(args.size)})
     if args.shares is not None and len(args.shares) != len(args.data):

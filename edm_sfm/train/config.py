@@ -25,6 +25,7 @@ class TrainConfig:
     init: str = "scratch"  # "scratch" | "xfeat" | path of an EDM .safetensors file (fine-tune from it)
     xfeat_weights: str | None = None
     checkpoint_every: int = 500
+    snapshot_every: int = 0  # > 0: also keep the weights of every this many steps (snapshots/step_NNNNNN.safetensors)
     log_every: int = 10
     log_format: str = "csv"  # "csv" | "json"
     workers: int = 0

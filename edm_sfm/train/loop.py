@@ -119,6 +119,15 @@ def save_checkpoint(path: Path, model: EDM, optimizer: torch.optim.Optimizer, st
     tmp.replace(path)
 
 
+def _snapshot(model: EDM, path: Path, step: int, config: TrainConfig) -> None:
+    """The weights at ``step`` as a matcher's safetensors file (to choose the shipped step on validation later);
+    the model goes back to its training mode."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    save_weights(model, tmp, {"steps": str(step), "train_config": json.dumps(asdict(config))})
+    tmp.replace(path)
+
+
 def load_checkpoint(path: Path, model: EDM, optimizer: torch.optim.Optimizer) -> int:
     """Restore model, optimizer and RNG from a checkpoint (``weights_only=True``); returns its step."""
     state = torch.load(path, map_location="cpu", weights_only=True)
@@ -182,6 +191,9 @@ def train(config: TrainConfig, dataset: Dataset, resume: bool = False, progress:
                for step, batch in zip(range(start, config.steps),
                                       _batches(len(dataset), config.batch_size, config.seed, start, config.steps))]
     loader = DataLoader(data, batch_sampler=sampler, collate_fn=collate, num_workers=config.workers)
+    if len(dataset):  # the matcher's default resolution is the training one (in the snapshots too)
+        height, width = dataset[0]["image_a"].shape[-2:]
+        model.config = replace(model.config, size=(int(width), int(height)))
     _set_train_mode(model, config)
     min_stride = min(config.train_strides) if config.train_strides else config.min_stride
     bar = tqdm(total=config.steps, initial=start, disable=not progress, unit="step", dynamic_ncols=True)
@@ -214,13 +226,12 @@ def train(config: TrainConfig, dataset: Dataset, resume: bool = False, progress:
         out_of_time = config.time_limit_s is not None and time.perf_counter() - started > config.time_limit_s
         if step % config.checkpoint_every == 0 or step == config.steps or out_of_time:
             save_checkpoint(ckpt, model, optimizer, step, config)
+        if config.snapshot_every and step % config.snapshot_every == 0:
+            _snapshot(model, out / "snapshots" / f"step_{step:06d}.safetensors", step, config)
         if out_of_time:
             break
     bar.close()
     done = step if start < config.steps else start
-    if len(dataset):
-        height, width = dataset[0]["image_a"].shape[-2:]
-        model.config = replace(model.config, size=(int(width), int(height)))  # the matcher's default resolution
     save_weights(model.eval(), out / "model.safetensors",
                  {"steps": str(done), "train_config": json.dumps(asdict(config))})
     return {"steps": done, "start_step": start, "final_loss": loss_value, "out": str(out),
