@@ -65,13 +65,14 @@ def test_mixed_pairs_keep_their_shares():
     big, small = list(range(30)), ["a", "b", "c"]
     mixed = MixedPairs([big, small], [3, 1])
     items = [mixed[k] for k in range(len(mixed))]
-    assert len(mixed) == 33
+    assert len(mixed) == 40  # every item of the big set once, the small one a quarter of the mix
     from_small = [x for x in items if isinstance(x, str)]
-    assert len(from_small) == 8 and {from_small.count(x) for x in small} <= {2, 3}  # each repeated evenly
-    from_big = [x for x in items if not isinstance(x, str)]
-    assert len(from_big) == 25 and len(set(from_big)) == 25  # a spread subset, no repeats
-    assert [mixed[k] for k in range(len(mixed))] == [MixedPairs([big, small], [3, 1])[k] for k in range(33)]
-    assert len(MixedPairs([big, small])) == 33 and MixedPairs([big, small])[32] == "c"  # default: concatenation
+    assert len(from_small) == 10 and {from_small.count(x) for x in small} == {3, 4}  # repeated evenly
+    assert sorted(x for x in items if not isinstance(x, str)) == big
+    assert len(MixedPairs([big, small], [1, 3])) == 120  # the big set once, a quarter of the mix
+    plain = MixedPairs([big, small])  # default: concatenation
+    assert len(plain) == 33 and plain[32] == "c" and plain[0] == 0
+    assert len(MixedPairs([big, small], [1, 0])) == 30  # a zero share leaves a dataset out
     with pytest.raises(InputError):
         MixedPairs([big, small], [1])
 

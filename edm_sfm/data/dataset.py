@@ -124,10 +124,10 @@ class MixedPairs(torch.utils.data.Dataset):
     """Several pair datasets drawn in fixed shares: item ``k`` of the mix is a fixed item of one of them.
 
     ``shares[i]`` is the fraction of the mix's items that come from ``datasets[i]`` (normalised; None: in
-    proportion to their sizes, i.e. plain concatenation). The mix has as many items as the datasets together;
-    a dataset with a larger share than its size repeats its items (each as often as the others, within one),
-    one with a smaller share gives a fixed spread subset. So a small set of real-photo pairs can make a
-    quarter of every epoch, i.e. about one pair of each batch of four."""
+    proportion to their sizes, i.e. plain concatenation). The mix is as long as it must be for every item of
+    every dataset with a share to appear at least once: the dataset with the most items per unit of share
+    appears once, the others repeat their items (each as often as the others, within one). So a small set of
+    real-photo pairs can make a quarter of every epoch, about one pair of each batch of four."""
 
     def __init__(self, datasets: list[torch.utils.data.Dataset], shares: list[float] | None = None) -> None:
         if not datasets:
@@ -137,14 +137,13 @@ class MixedPairs(torch.utils.data.Dataset):
             shares = [float(s) for s in sizes]
         if len(shares) != len(datasets) or any(s < 0 for s in shares) or not sum(shares):
             raise InputError(f"shares {shares}: give one non-negative share per dataset, not all zero")
-        total = sum(sizes)
-        counts = np.floor(np.asarray(shares, np.float64) / sum(shares) * total).astype(int)
-        counts[int(np.argmax(shares))] += total - int(counts.sum())  # the rounding rest to the largest share
+        if any(share > 0 and not size for share, size in zip(shares, sizes)):
+            raise InputError("a dataset with a share has no pairs")
+        fractions = [share / sum(shares) for share in shares]
+        total = max(size / f for size, f in zip(sizes, fractions) if f > 0)
+        counts = [max(size, round(f * total)) if f > 0 else 0 for size, f in zip(sizes, fractions)]
         self.datasets = datasets
-        self.index: list[tuple[int, int]] = []
-        for which, (count, size) in enumerate(zip(counts, sizes)):
-            # spread over the dataset: with count < size every (size / count)-th item, else every item in turn
-            self.index += [(which, int(k * size // count) if count < size else k % size) for k in range(count)]
+        self.index = [(which, k % size) for which, (count, size) in enumerate(zip(counts, sizes)) for k in range(count)]
 
     def __len__(self) -> int:
         return len(self.index)
