@@ -123,6 +123,12 @@ def wrap_difference(delta: Array, period: float) -> Array:
     return half - ((half - delta) % period)
 
 
+def unit(v: np.ndarray) -> np.ndarray:
+    """Rows of ``v`` (..., 3) scaled to length 1, as float64 (a zero row stays finite: divided by 1e-12)."""
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
 def angle_between(a: Array, b: Array) -> Array:
     """Angle in radians between bearings (..., 3), stable for small and large angles."""
     cross = _cross(a, b)

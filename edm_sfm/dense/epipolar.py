@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..photometric import WindowNcc, gray, score_peak
-from ..sphere import ErpSampler, bearing_grid, bearing_to_grid, bearing_to_pixel, grid_to_bearing
+from ..sphere import ErpSampler, bearing_grid, bearing_to_grid, bearing_to_pixel, grid_to_bearing, unit
 
 
 @dataclass
@@ -28,8 +28,6 @@ class EpipolarRefinement:
     moved: np.ndarray  # (H, W) bool: the match was replaced by the photometric optimum
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
 
 def refine_along_epipolar(
@@ -60,9 +58,9 @@ def refine_along_epipolar(
     at_infinity = bearing_grid(width, height) @ rotation.T  # R a, in B's frame
     normal = np.cross(epipole, at_infinity)
     usable = np.linalg.norm(normal, axis=-1) > 1e-6  # not at the epipoles
-    normal = _unit(normal)
+    normal = unit(normal)
     matched = grid_to_bearing(np.asarray(flow, np.float64))
-    on_plane = _unit(matched - (matched * normal).sum(-1, keepdims=True) * normal)
+    on_plane = unit(matched - (matched * normal).sum(-1, keepdims=True) * normal)
     tangent = np.cross(normal, on_plane)  # along the arc, from the epipole towards infinity
     # angles in the epipolar plane, measured from the epipole: the arc is (0, end); the match sits at start
     start = np.arctan2((np.cross(epipole, on_plane) * normal).sum(-1), on_plane @ epipole)

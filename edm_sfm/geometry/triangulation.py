@@ -8,14 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from edm_sfm.sphere import angle_between
+from edm_sfm.sphere import angle_between, unit
 
 _EPS = 1e-12
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    v = np.asarray(v, dtype=np.float64)
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
 def triangulate_midpoint(
@@ -27,10 +24,10 @@ def triangulate_midpoint(
     points of the two rays and the signed distances along each bearing (positive = in front along the
     ray, whatever the sign of z). (Nearly) parallel rays, and t = 0, give NaN points and depths of 0.
     """
-    d_a = _unit(bearings_a)
+    d_a = unit(bearings_a)
     R = np.asarray(rotation, dtype=np.float64)
     c_b = -R.T @ np.asarray(translation, dtype=np.float64)  # centre of B in A's frame
-    d_b = _unit(bearings_b) @ R  # row form of R^T b_b: B's rays in A's frame
+    d_b = unit(bearings_b) @ R  # row form of R^T b_b: B's rays in A's frame
     cos_ab = np.einsum("ij,ij->i", d_a, d_b)
     p = -d_a @ c_b  # d_a . (0 - c_b)
     q = -d_b @ c_b  # d_b . (0 - c_b)
@@ -51,7 +48,7 @@ def triangulate_rays(centers: np.ndarray, directions: np.ndarray, weights: np.nd
     (M, 3) shared by the whole batch); ``weights`` (..., M). Returns (..., 3); NaN where the rays are
     (nearly) parallel, i.e. the point is undetermined.
     """
-    d = _unit(directions)
+    d = unit(directions)
     c = np.broadcast_to(np.asarray(centers, dtype=np.float64), d.shape)
     w = np.ones(d.shape[:-1]) if weights is None else np.broadcast_to(np.asarray(weights, dtype=np.float64), d.shape[:-1])
     proj = np.eye(3) - d[..., :, None] * d[..., None, :]  # (..., M, 3, 3)
@@ -71,7 +68,7 @@ def _tangent_basis(d: np.ndarray) -> np.ndarray:
     use_x = np.abs(d[..., 0]) < 0.9
     helper[..., 0] = use_x
     helper[..., 1] = ~use_x
-    e1 = _unit(np.cross(helper, d))
+    e1 = unit(np.cross(helper, d))
     e2 = np.cross(d, e1)
     return np.stack([e1, e2], axis=-2)
 
@@ -110,7 +107,7 @@ def triangulate_angular(
     ``centers``/``directions`` (..., M, 3) as in :func:`triangulate_rays`; ``init`` (..., 3). Returns (..., 3),
     NaN where the start is undetermined (parallel rays).
     """
-    d = _unit(directions)
+    d = unit(directions)
     batch = d.shape[:-2]
     m = d.shape[-2]
     d = d.reshape(-1, m, 3)
