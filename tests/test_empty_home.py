@@ -151,10 +151,10 @@ def test_exposure_differs_between_panoramas_and_no_augment_is_clean() -> None:
 
 def test_cli_takes_the_finish_and_the_tripod_flag(tmp_path: Path) -> None:
     from edm_sfm import cli
-    from edm_sfm.data.cli import _size
+    from edm_sfm.images import parse_size
 
     with pytest.raises(InputError):
-        _size("300x200")
+        parse_size("300x200")
     assert cli.main(["data", "synth", str(tmp_path / "d"), "--finish", "empty-home", "--scenes", "1",
                      "--views-per-scene", "2", "--size", "64x32", "--no-tripod", "--threads", "1", "-q"]) == 0
     scene = tmp_path / "d" / "scene_0000"
