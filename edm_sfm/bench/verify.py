@@ -133,10 +133,10 @@ def _read(pair: Pair, matcher: str) -> tuple[np.ndarray, np.ndarray]:
 
 @functools.lru_cache(maxsize=64)
 def _scene_poses(scene: Path) -> dict:
-    """The true poses of a scene (``two_view``'s reader), read once per scene."""
-    from .two_view import _scene_poses as read_poses
+    """The true poses of a scene, read once per scene."""
+    from ..data.generate import scene_poses
 
-    return read_poses(scene)
+    return scene_poses(scene)
 
 
 def _true_pose(pair: Pair) -> tuple[np.ndarray, np.ndarray] | None:
