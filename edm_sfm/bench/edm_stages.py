@@ -4,9 +4,9 @@ knows it, on pairs with dense ground truth (``edm-sfm bench edm-stages DATA``).
 For each pair both directions are run (the network is symmetric) and each stride's bearings are compared
 with the ground truth averaged into that stride's cells (the loss's own targets,
 :func:`edm_sfm.train.loss.downsample_gt`). Per stride: the median error, the share of cells within one cell
-(360° / cells across) and within 5°. For the certainty of the coarse output (stride 16) and the final one:
-how often the cells it trusts (> 0.5) are right (error < 5° and a true match), how many of the right ones it
-trusts, and the AUROC of the certainty as a detector of right cells. A low first-cell share at stride 16
+(360° / cells across) and within 5°; and for the stride's certainty: how often the cells it trusts (> 0.5)
+are right (error < 5° and a true match), how many of the right ones it trusts, and its AUROC as a detector of
+right cells (on up to 20 000 cells sampled per pair). A low first-cell share at stride 16
 means the coarse global matching fails; a good stride 16 with bad fine strides means the refiners do; good
 errors with a poor AUROC means the network does not know where it is wrong.
 """
@@ -110,10 +110,12 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = subparsers.add_parser("edm-stages", parents=[_common()], help="EDM's error at every stride and the "
                               "quality of its certainty, on pairs with dense ground truth",
                               description=__doc__.split("\n\n")[0] + ".")
-    p.add_argument("dataset", type=Path, help="scenes with depth/ and true poses (data synth, data rotations, data replica)")
+    p.add_argument("dataset", type=Path,
+                   help="scenes with depth/ and true poses (data synth, data rotations, data replica)")
     p.add_argument("--weights", default=None, help="EDM safetensors (default: the shipped weights)")
     p.add_argument("--size", default=None, metavar="WxH", help="input size (default: the weights' training size)")
-    p.add_argument("--min-overlap", type=float, default=0.3, help="pairs with at least this GT overlap (default %(default)s)")
+    p.add_argument("--min-overlap", type=float, default=0.3,
+                   help="pairs with at least this GT overlap (default %(default)s)")
     p.add_argument("--max-pairs", type=int, default=None)
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.add_argument("--out", type=Path, default=None, help="also write the JSON here")

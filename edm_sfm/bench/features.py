@@ -116,11 +116,13 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = subparsers.add_parser("features", parents=[_common()], help="which frozen features transfer: nearest-neighbour "
                               "matching of XFeat's, EDM's, ALIKED's and DISK's feature maps against dense ground truth",
                               description=__doc__.split("\n\n")[0] + ".")
-    p.add_argument("dataset", type=Path, help="scenes with depth/ and true poses (data synth, data rotations, data replica)")
+    p.add_argument("dataset", type=Path,
+                   help="scenes with depth/ and true poses (data synth, data rotations, data replica)")
     p.add_argument("--networks", nargs="+", choices=NETWORKS, default=list(NETWORKS))
     p.add_argument("--weights", default=None, help="EDM safetensors for the edm network (default: the shipped weights)")
     p.add_argument("--size", default="640x320", metavar="WxH", help="input size (default %(default)s)")
-    p.add_argument("--stride", type=int, choices=(4, 8, 16, 32), default=8, help="cell size in pixels (default %(default)s)")
+    p.add_argument("--stride", type=int, choices=(4, 8, 16, 32), default=8,
+                   help="cell size in pixels (default %(default)s)")
     p.add_argument("--min-overlap", type=float, default=0.3)
     p.add_argument("--max-pairs", type=int, default=None)
     p.add_argument("--json", action="store_true")

@@ -105,9 +105,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
         out=str(args.out), model=args.model, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
         lr_encoder=args.lr_encoder, weight_decay=args.weight_decay, seed=args.seed, device=args.device, amp=args.amp,
         roll_augment=not args.no_roll, init=args.init, xfeat_weights=args.xfeat_weights,
-        checkpoint_every=args.checkpoint_every, snapshot_every=args.snapshot_every, log_every=args.log_every, log_format=args.log_format,
-        workers=args.workers, time_limit_s=args.time_limit, min_stride=args.min_stride,
-        lr_schedule=args.lr_schedule, train_strides=args.train_strides, regression=args.regression, extra={"data": [str(d) for d in args.data], "shares": args.shares, "size": list(args.size)})
+        checkpoint_every=args.checkpoint_every, snapshot_every=args.snapshot_every, log_every=args.log_every,
+        log_format=args.log_format, workers=args.workers, time_limit_s=args.time_limit, min_stride=args.min_stride,
+        lr_schedule=args.lr_schedule, train_strides=args.train_strides, regression=args.regression,
+        extra={"data": [str(d) for d in args.data], "shares": args.shares, "size": list(args.size)})
     if args.shares is not None and len(args.shares) != len(args.data):
         raise InputError(f"--shares: {len(args.shares)} given for {len(args.data)} datasets")
     # the loop rolls deterministically per (seed, step) so that a resumed run continues identically
