@@ -100,6 +100,8 @@ def _add_aliked(p: argparse.ArgumentParser) -> None:
 
 def _matcher_options(args: argparse.Namespace, matcher: str = "edm") -> dict:
     """The options of ``load_matcher(matcher, ...)`` given on the command line."""
+    if "+" in matcher:  # a union (aliked+sift): the options of its parts
+        return {k: v for part in matcher.split("+") for k, v in _matcher_options(args, part).items()}
     if matcher in ("aliked", "disk"):
         if args.max_keypoints < 1:
             raise InputError(f"--max-keypoints {args.max_keypoints}: must be at least 1")

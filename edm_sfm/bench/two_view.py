@@ -240,7 +240,7 @@ def _build_one(name: str, options: dict, weights: str | None, device: str):
         from ..matching.edm import load_edm_matcher
 
         return load_edm_matcher(weights, **{"device": device, **({"refine": 0} if name == "edm-raw" else {}), **options})
-    if name in ("aliked", "disk"):
+    if {"aliked", "disk"} & set(name.split("+")):  # a learned detector, alone or in a union
         return load_matcher(name, **{"device": device, **options})
     return load_matcher(name, **options)
 

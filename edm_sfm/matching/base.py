@@ -85,34 +85,43 @@ def verify_traits(matcher: object) -> dict[str, bool]:
 class Features:
     """Local features of one panorama: ``points`` (N,2) ERP pixels of an image of ``size`` (width, height),
     ``descriptors`` (N,D) float32, ``scores`` (N,) detection scores; ``source``: what they were extracted from
-    (a cache's validity tag, e.g. the file's size and time)."""
+    (a cache's validity tag, e.g. the file's size and time); ``groups`` (N,) int, only for several extractors'
+    features side by side (:mod:`edm_sfm.matching.union`): which extractor found each."""
 
     points: np.ndarray
     descriptors: np.ndarray
     scores: np.ndarray
     size: tuple[int, int]
     source: str = ""
+    groups: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.points)
 
     def select(self, keep: np.ndarray) -> "Features":
         """The subset given by a boolean mask or index array."""
-        return Features(self.points[keep], self.descriptors[keep], self.scores[keep], self.size, self.source)
+        groups = None if self.groups is None else self.groups[keep]
+        return Features(self.points[keep], self.descriptors[keep], self.scores[keep], self.size, self.source, groups)
+
+    def group(self, k: int) -> "Features":
+        """The features of extractor ``k`` (all of them when there are no groups)."""
+        return self if self.groups is None else self.select(self.groups == k)
 
     def save(self, path: str | Path) -> None:
         """Write as ``.npz`` atomically (an interrupted run never leaves half a file)."""
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as f:
+                extra = {} if self.groups is None else {"groups": self.groups}
                 np.savez(f, points=self.points, descriptors=self.descriptors, scores=self.scores,
-                         size=np.asarray(self.size), source=np.asarray(self.source))
+                         size=np.asarray(self.size), source=np.asarray(self.source), **extra)
 
     @classmethod
     def load(cls, path: str | Path) -> "Features":
         with np.load(path) as data:
             width, height = (int(v) for v in data["size"])
             source = str(data["source"]) if "source" in data else ""
-            return cls(data["points"], data["descriptors"], data["scores"], (width, height), source)
+            groups = data["groups"] if "groups" in data else None
+            return cls(data["points"], data["descriptors"], data["scores"], (width, height), source, groups)
 
 
 @runtime_checkable

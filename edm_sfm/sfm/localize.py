@@ -144,7 +144,8 @@ class _Matching:
         if self.map_store is None or len(names) <= count:
             return names
 
-        def strongest(features):
+        def strongest(features):  # of a union's features, the first extractor's (one descriptor space)
+            features = features.group(0)
             return features.descriptors[np.argsort(-features.scores, kind="stable")[:RANK_FEATURES]]
 
         self._mask(query)

@@ -1,0 +1,80 @@
+"""Several feature matchers on one pair, their matches pooled: ``load_matcher("aliked+sift")``.
+
+Detectors fail in different places: on plain, blown-out walls ALIKED + LightGlue and SIFT each find a few
+dozen matches, not the same ones (LightGlue's learned context finds door frames and baseboards that SIFT's
+ratio test drops; SIFT's upsampled first octave finds fine floor grain that ALIKED's stride misses). Pooling
+them gives the two-view solver and the verifier more right matches on exactly the weak pairs that decide
+whether a room joins the model. Each part extracts its own features once per image (kept side by side in one
+:class:`~edm_sfm.matching.base.Features` with ``groups``) and matches only its own; the pair's matches are the
+concatenation. Scores: a part's match probabilities where it gives them (LightGlue), else 1 (a match counts
+as one sure match, as it does when that matcher verifies alone).
+"""
+
+from __future__ import annotations
+
+import inspect
+
+import numpy as np
+
+from ..errors import InputError
+from .base import FeatureMatcher, Features, Matches
+
+
+def _accepted(cls_or_fn, options: dict) -> dict:
+    names = inspect.signature(cls_or_fn).parameters
+    return {k: v for k, v in options.items() if k in names}
+
+
+class UnionMatcher:
+    """Features of every part, each pair matched by every part on its own features, matches concatenated."""
+
+    def __init__(self, parts: list[FeatureMatcher]):
+        if len(parts) < 2:
+            raise InputError("a union of matchers needs at least two (e.g. aliked+sift)")
+        for part in parts:
+            if not isinstance(part, FeatureMatcher):
+                raise InputError(f"{part.name}: only matchers with per-image features can be pooled (not dense ones)")
+        self.parts = parts
+        self.name = "+".join(part.name for part in parts)
+        self.match_probabilities = any(getattr(part, "match_probabilities", False) for part in parts)
+        self.feature_key = "+".join(part.feature_key for part in parts)
+
+    def features(self, rgb: np.ndarray) -> Features:
+        found = [part.features(rgb) for part in self.parts]
+        widths = {f.descriptors.shape[1] for f in found if len(f)}
+        if len(widths) > 1:
+            raise InputError(f"{self.name}: the parts' descriptors differ in length ({sorted(widths)})")
+        descriptors = [f.descriptors.astype(np.float32) for f in found if len(f)] or [found[0].descriptors]
+        return Features(np.concatenate([f.points.reshape(-1, 2) for f in found]), np.concatenate(descriptors),
+                        np.concatenate([f.scores for f in found]), found[0].size,
+                        groups=np.concatenate([np.full(len(f), k, np.int8) for k, f in enumerate(found)]))
+
+    def match_features(self, features_a: Features, features_b: Features) -> Matches:
+        if features_a.groups is None or features_b.groups is None:
+            raise ValueError("UnionMatcher.match_features needs features from UnionMatcher.features")
+        pooled = []
+        for k, part in enumerate(self.parts):
+            matches = part.match_features(features_a.group(k), features_b.group(k))
+            if not getattr(part, "match_probabilities", False):
+                matches.scores = np.ones(len(matches))
+            pooled.append(matches)
+        return Matches(*(np.concatenate([getattr(m, field) for m in pooled])
+                         for field in ("points_a", "points_b", "bearings_a", "bearings_b", "scores")))
+
+    def match(self, rgb_a: np.ndarray, rgb_b: np.ndarray) -> Matches:
+        return self.match_features(self.features(rgb_a), self.features(rgb_b))
+
+
+def load_union(name: str, load, **options) -> UnionMatcher:
+    """``name`` = "a+b[+c]": each part loaded by ``load(part, **its options)``, each option going to every part
+    whose constructor takes it (an option no part takes is an error)."""
+    from . import matcher_class
+
+    parts = name.split("+")
+    classes = [matcher_class(part) for part in parts]
+    taken = set()
+    for cls in classes:
+        taken |= set(_accepted(cls, options))
+    if unknown := sorted(set(options) - taken):
+        raise InputError(f"{name}: no part takes the option(s) {', '.join(unknown)}")
+    return UnionMatcher([load(part, **_accepted(cls, options)) for part, cls in zip(parts, classes)])
