@@ -34,7 +34,7 @@ def load_matcher(name: str, **options) -> Matcher:
     if "+" in name:
         from .union import load_union
 
-        return load_union(name, load_matcher, **options)
+        return load_union(name, **options)
     factory = matcher_class(name)
     return factory(name, **options) if name in ("aliked", "disk") else factory(**options)
 

@@ -65,10 +65,10 @@ class UnionMatcher:
         return self.match_features(self.features(rgb_a), self.features(rgb_b))
 
 
-def load_union(name: str, load, **options) -> UnionMatcher:
-    """``name`` = "a+b[+c]": each part loaded by ``load(part, **its options)``, each option going to every part
-    whose constructor takes it (an option no part takes is an error)."""
-    from . import matcher_class
+def load_union(name: str, **options) -> UnionMatcher:
+    """``name`` = "a+b[+c]": each part loaded by ``load_matcher``, each option going to every part whose
+    constructor takes it (an option no part takes is an error)."""
+    from . import load_matcher, matcher_class
 
     parts = name.split("+")
     classes = [matcher_class(part) for part in parts]
@@ -77,4 +77,4 @@ def load_union(name: str, load, **options) -> UnionMatcher:
         taken |= set(_accepted(cls, options))
     if unknown := sorted(set(options) - taken):
         raise InputError(f"{name}: no part takes the option(s) {', '.join(unknown)}")
-    return UnionMatcher([load(part, **_accepted(cls, options)) for part, cls in zip(parts, classes)])
+    return UnionMatcher([load_matcher(part, **_accepted(cls, options)) for part, cls in zip(parts, classes)])
