@@ -36,7 +36,10 @@ def _add_reconstruct(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("images", type=Path, help="folder of equirectangular panoramas (2:1)")
     p.add_argument("out", type=Path, help="output folder")
-    p.add_argument("--matcher", choices=MATCHERS, default=defaults.matcher, help="feature matcher (default %(default)s)")
+    p.add_argument("--matcher", choices=MATCHERS, default=defaults.matcher,
+                   help="feature matcher (default %(default)s: ALIKED + LightGlue, trained on real photographs); "
+                   "aliked+sift pools both matchers' matches, which placed more of the rendered empty-home tours "
+                   "right (46 of 48 against 44) for about 1.1x the time")
     p.add_argument("--mapper", choices=MAPPERS, default=defaults.mapper, help="pose solver (default %(default)s)")
     p.add_argument("--max-size", type=int, default=defaults.max_size, metavar="PX",
                    help="match at most this width in pixels; 0: full resolution (default %(default)s: a Ricoh "
