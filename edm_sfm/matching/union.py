@@ -1,10 +1,12 @@
 """Several feature matchers on one pair, their matches pooled: ``load_matcher("aliked+sift")``.
 
-Detectors fail in different places: on plain, blown-out walls ALIKED + LightGlue and SIFT each find a few
-dozen matches, not the same ones (LightGlue's learned context finds door frames and baseboards that SIFT's
-ratio test drops; SIFT's upsampled first octave finds fine floor grain that ALIKED's stride misses). Pooling
-them gives the two-view solver and the verifier more right matches on exactly the weak pairs that decide
-whether a room joins the model. Each part extracts its own features once per image (kept side by side in one
+Detectors fail on different pairs: on the rendered empty homes (plain, blown-out walls) ALIKED + LightGlue
+and SIFT each verify pairs the other rejects (tour 0 at 2048: 19 and 22 pairs, 26 by either), so pooling their
+matches gives the two-view solver and the verifier more right matches on the weak pairs that decide whether a
+room joins the model (measured in the README's tour table). The pool can also pass a pair that neither part
+passes alone, wrongly at times (2 of 30 same-home pairs with < 5 % overlap there): not yet the default.
+
+Each part extracts its own features once per image (kept side by side in one
 :class:`~edm_sfm.matching.base.Features` with ``groups``) and matches only its own; the pair's matches are the
 concatenation. Scores: a part's match probabilities where it gives them (LightGlue), else 1 (a match counts
 as one sure match, as it does when that matcher verifies alone).
