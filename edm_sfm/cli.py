@@ -206,10 +206,9 @@ def _add_match(sub: argparse._SubParsersAction) -> None:
 def _cmd_match(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .geometry.verify import verify_matches
     from .images import read_rgb
     from .matching import load_matcher
-    from .matching.base import verify_traits
+    from .matching.base import verify_pair
     from .viz import draw_matches, write_rgb
 
     if args.out.suffix.lower() not in (".png", ".jpg", ".jpeg"):
@@ -221,8 +220,7 @@ def _cmd_match(args: argparse.Namespace) -> int:
     rgb_a, rgb_b = read_rgb(args.a, args.max_size), read_rgb(args.b, args.max_size)
     matcher = load_matcher(args.matcher, **_matcher_options(args, args.matcher))
     matches = matcher.match(rgb_a, rgb_b)
-    pose, verdict = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, 2.0 * 360.0 / rgb_a.shape[1],
-                                   **verify_traits(matcher))
+    pose, verdict = verify_pair(matcher, matches, 2.0 * 360.0 / rgb_a.shape[1])
     inliers = pose.inliers if verdict.accepted else np.zeros(len(matches), bool)
     write_rgb(args.out, draw_matches(rgb_a, rgb_b, matches, inliers))
     if not args.quiet:

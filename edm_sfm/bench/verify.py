@@ -33,7 +33,8 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import atomic_path
-from ..geometry.verify import VerifyOptions, failure_kind, verify_matches
+from ..geometry.verify import VerifyOptions, failure_kind
+from ..matching.base import Matches
 from .two_view import pose_error_deg
 
 SIFT_WIDTH = 1024
@@ -149,20 +150,27 @@ def _true_pose(pair: Pair) -> tuple[np.ndarray, np.ndarray] | None:
     return relative_gt(poses[pair.a.name], poses[pair.b.name])
 
 
-def cached_matches(pair: Pair, matcher_name: str, matcher, work: Path) -> dict:
-    """Bearings, scores and the matching width of a pair (matched once, then read from ``work``)."""
+_MATCH_FIELDS = ("points_a", "points_b", "bearings_a", "bearings_b", "scores")
+
+
+def cached_matches(pair: Pair, matcher_name: str, matcher, work: Path) -> tuple[Matches, int]:
+    """A pair's matches and the matching width (matched once, then read from ``work``; a cache from before the
+    points and groups were kept is matched again)."""
     path = work / "matches" / matcher_name / pair.set / f"{pair.key}.npz"
     if path.is_file():
         with np.load(path) as data:
-            return {k: data[k] for k in data.files}
+            if all(k in data.files for k in _MATCH_FIELDS):
+                groups = data["groups"] if "groups" in data.files else None
+                return Matches(*(data[k] for k in _MATCH_FIELDS), groups), int(data["width"])
     rgb_a, rgb_b = _read(pair, matcher_name)
     m = matcher.match(rgb_a, rgb_b)
-    item = {"bearings_a": m.bearings_a, "bearings_b": m.bearings_b, "scores": m.scores,
-            "width": np.array(rgb_a.shape[1])}
+    item = {k: getattr(m, k) for k in _MATCH_FIELDS} | {"width": np.array(rgb_a.shape[1])}
+    if m.groups is not None:
+        item["groups"] = m.groups
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             np.savez(f, **item)
-    return item
+    return m, rgb_a.shape[1]
 
 
 def render_default_scenes(work: Path) -> list[Path]:
@@ -180,7 +188,7 @@ def run(pairs: list[Pair], matchers: list[str], work: Path, options: VerifyOptio
     """One row per (matcher, pair): accepted, reason and the verifier's statistics (``cached_only``: only the
     pairs whose matches are already in ``work``)."""
     from ..matching import load_matcher
-    from ..matching.base import verify_traits
+    from ..matching.base import verify_pair
 
     rows = []
     for name in matchers:
@@ -188,10 +196,9 @@ def run(pairs: list[Pair], matchers: list[str], work: Path, options: VerifyOptio
         for pair in pairs:
             if cached_only and not (work / "matches" / name / pair.set / f"{pair.key}.npz").is_file():
                 continue
-            item = cached_matches(pair, name, matcher, work)
-            max_error_deg = max_error_px * 360.0 / float(item["width"])
-            pose, verdict = verify_matches(item["bearings_a"], item["bearings_b"], item["scores"], max_error_deg,
-                                           options=options, **verify_traits(matcher))
+            matches, width = cached_matches(pair, name, matcher, work)
+            max_error_deg = max_error_px * 360.0 / float(width)
+            pose, verdict = verify_pair(matcher, matches, max_error_deg, options.min_inliers, options)
             row = {"matcher": name, "set": pair.set, "pair": pair.key, "accepted": verdict.accepted,
                    "status": verdict.status, "reason": verdict.reason, **verdict.stats}
             truth = _true_pose(pair)

@@ -9,6 +9,8 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from ..fileio import atomic_path
+from ..geometry.two_view import RelativePose
+from ..geometry.verify import Verdict, VerifyOptions, verify_matches
 from ..sphere import pixel_to_bearing
 
 
@@ -17,7 +19,8 @@ class Matches:
     """Correspondences between panoramas A and B.
 
     ``points_*`` are ERP pixel coordinates (N,2) in the convention of :mod:`edm_sfm.sphere` (pixel centres at +0.5),
-    ``bearings_*`` the unit vectors (N,3) of those pixels, ``scores`` (N,) in [0, 1] (higher = surer).
+    ``bearings_*`` the unit vectors (N,3) of those pixels, ``scores`` (N,) in [0, 1] (higher = surer);
+    ``groups`` (N,) int, only for pooled matchers (:mod:`edm_sfm.matching.union`): which part found each match.
     """
 
     points_a: np.ndarray
@@ -25,6 +28,7 @@ class Matches:
     bearings_a: np.ndarray
     bearings_b: np.ndarray
     scores: np.ndarray
+    groups: np.ndarray | None = None
 
     @classmethod
     def from_points(
@@ -52,11 +56,13 @@ class Matches:
 
     def select(self, keep: np.ndarray) -> "Matches":
         """The subset given by a boolean mask or index array."""
-        return Matches(self.points_a[keep], self.points_b[keep], self.bearings_a[keep], self.bearings_b[keep], self.scores[keep])
+        return Matches(self.points_a[keep], self.points_b[keep], self.bearings_a[keep], self.bearings_b[keep],
+                       self.scores[keep], None if self.groups is None else self.groups[keep])
 
     def rescaled(self, scale_a: float, scale_b: float) -> "Matches":
         """Pixel coordinates multiplied by per-image factors (bearings are unchanged by a resize)."""
-        return Matches(self.points_a * scale_a, self.points_b * scale_b, self.bearings_a, self.bearings_b, self.scores)
+        return Matches(self.points_a * scale_a, self.points_b * scale_b, self.bearings_a, self.bearings_b, self.scores,
+                       self.groups)
 
 
 @runtime_checkable
@@ -79,6 +85,18 @@ def verify_traits(matcher: object) -> dict[str, bool]:
     (:func:`is_dense`) and ``probabilities`` (its ``match_probabilities`` attribute: the match scores are
     probabilities, LightGlue's, that the verifier weighs)."""
     return {"dense": is_dense(matcher), "probabilities": bool(getattr(matcher, "match_probabilities", False))}
+
+
+def verify_pair(matcher: object, matches: Matches, max_error_deg: float, min_inliers: int = 15,
+                options: VerifyOptions | None = None) -> tuple[RelativePose, Verdict]:
+    """Two-view verification of one pair's matches as this matcher's matches ask: the matcher's own ``verify``
+    where it has one (a pooled matcher, :mod:`edm_sfm.matching.union`), else
+    :func:`~edm_sfm.geometry.verify.verify_matches` with its :func:`verify_traits`."""
+    own = getattr(matcher, "verify", None)
+    if own is not None:
+        return own(matches, max_error_deg, min_inliers, options)
+    return verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, max_error_deg, min_inliers, options,
+                          **verify_traits(matcher))
 
 
 @dataclass

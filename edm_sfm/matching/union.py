@@ -3,13 +3,17 @@
 Detectors fail on different pairs: on the rendered empty homes (plain, blown-out walls) ALIKED + LightGlue
 and SIFT each verify pairs the other rejects (tour 0 at 2048: 19 and 22 pairs, 26 by either), so pooling their
 matches gives the two-view solver and the verifier more right matches on the weak pairs that decide whether a
-room joins the model (measured in the README's tour table). The pool can also pass a pair that neither part
-passes alone, wrongly at times (2 of 30 same-home pairs with < 5 % overlap there): not yet the default.
+room joins the model (measured in the README's tour table).
+
+The pool alone could also pass a pair that neither part passes alone, wrongly at times (2 of 30 same-home pairs
+with < 5 % overlap on those tours; their few right-looking matches from each part add up). So a pair is accepted
+only when the pooled matches verify *and* at least one part's own matches verify the pair alone
+(:meth:`UnionMatcher.verify`); the pose and inliers are the pooled ones.
 
 Each part extracts its own features once per image (kept side by side in one
 :class:`~edm_sfm.matching.base.Features` with ``groups``) and matches only its own; the pair's matches are the
-concatenation. Scores: a part's match probabilities where it gives them (LightGlue), else 1 (a match counts
-as one sure match, as it does when that matcher verifies alone).
+concatenation, each match tagged with its part (``Matches.groups``). Scores: a part's match probabilities where
+it gives them (LightGlue), else 1 (a match counts as one sure match, as it does when that matcher verifies alone).
 """
 
 from __future__ import annotations
@@ -19,7 +23,9 @@ import inspect
 import numpy as np
 
 from ..errors import InputError
-from .base import FeatureMatcher, Features, Matches
+from ..geometry.two_view import RelativePose
+from ..geometry.verify import Verdict, VerifyOptions, verify_matches
+from .base import FeatureMatcher, Features, Matches, verify_pair, verify_traits
 
 
 def _accepted(cls_or_fn, options: dict) -> dict:
@@ -59,9 +65,29 @@ class UnionMatcher:
             matches = part.match_features(features_a.group(k), features_b.group(k))
             if not getattr(part, "match_probabilities", False):
                 matches.scores = np.ones(len(matches))
+            matches.groups = np.full(len(matches), k, np.int8)
             pooled.append(matches)
         return Matches(*(np.concatenate([getattr(m, field) for m in pooled])
-                         for field in ("points_a", "points_b", "bearings_a", "bearings_b", "scores")))
+                         for field in ("points_a", "points_b", "bearings_a", "bearings_b", "scores", "groups")))
+
+    def verify(self, matches: Matches, max_error_deg: float, min_inliers: int = 15,
+               options: VerifyOptions | None = None) -> tuple[RelativePose, Verdict]:
+        """The pooled matches verified together, and the verdict kept only if some part's own matches also
+        verify the pair alone (each as that part verifies on its own); else a failed verdict that says so."""
+        if matches.groups is None:
+            raise ValueError("UnionMatcher.verify needs matches from UnionMatcher.match_features (with groups)")
+        pose, verdict = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, max_error_deg,
+                                       min_inliers, options, **verify_traits(self))
+        if not verdict.accepted:
+            return pose, verdict
+        for k, part in enumerate(self.parts):
+            own = matches.select(matches.groups == k)
+            if len(own) >= min_inliers and verify_pair(part, own, max_error_deg, min_inliers, options)[1].accepted:
+                verdict.stats["verified_alone_by"] = part.name
+                return pose, verdict
+        reason = (f"failed: {pose.num_inliers} pooled inliers, but no part alone verifies the pair "
+                  f"({', '.join(part.name for part in self.parts)} each fail)")
+        return pose, Verdict(False, "failed", reason, verdict.stats)
 
     def match(self, rgb_a: np.ndarray, rgb_b: np.ndarray) -> Matches:
         return self.match_features(self.features(rgb_a), self.features(rgb_b))

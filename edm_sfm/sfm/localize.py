@@ -33,10 +33,9 @@ from .. import sphere
 from ..errors import InputError
 from ..fileio import atomic_path, write_json
 from ..geometry import rotation_from_axis_angle
-from ..geometry.verify import verify_matches
 from ..images import ImageInfo, nadir_mask, scan_paths
 from ..matching import load_matcher
-from ..matching.base import FeatureMatcher, Matches, verify_traits
+from ..matching.base import FeatureMatcher, Matches, verify_pair
 from ..matching.sift import mutual_ratio_matches
 from .pipeline import FeatureStore, ReconstructOptions, _ImageCache, match_pair
 from .resection import ResectionOptions, agrees, pose_from_points
@@ -213,8 +212,7 @@ def localize_one(lmap: Map, matching: _Matching, query: ImageInfo, options: Loca
     for name in matching.candidates(query, options.candidates):
         matches, matching_width = matching.match(query, lmap.infos[name])  # the query's width: the same each time
         threshold = lmap.options.max_error_px * 360.0 / matching_width
-        pose, verdict = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, threshold,
-                                       lmap.options.min_inliers, **verify_traits(matching.matcher))
+        pose, verdict = verify_pair(matching.matcher, matches, threshold, lmap.options.min_inliers)
         if verdict.accepted:
             verified.append((pose.num_inliers, name, pose, matches.select(pose.inliers)))
     seconds_matching = time.perf_counter() - start

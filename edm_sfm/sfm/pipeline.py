@@ -24,11 +24,11 @@ from ..colmap import Config, ErpDatabase, KeypointQuantizer, PairGeometry, run_m
 from ..colmap.database import keep_only
 from ..errors import InputError
 from ..fileio import safe_name, write_json
-from ..geometry.verify import failure_kind, verify_matches
+from ..geometry.verify import failure_kind
 from ..images import ImageInfo, load_mask, mask_lookup, nadir_mask, read_rgb, scan_folder
 from ..masking import CameraFixedMask, detect_camera_fixed
 from ..matching import load_matcher, select_pairs
-from ..matching.base import FeatureMatcher, Features, Matcher, Matches, verify_traits
+from ..matching.base import FeatureMatcher, Features, Matcher, Matches, verify_pair
 from .resume import OutLock, check_out_dir, matching_settings, reconcile
 
 log = logging.getLogger(__name__)
@@ -200,17 +200,16 @@ class FeatureStore:
 
 def _verify_and_store(
     db: ErpDatabase, quantizer: KeypointQuantizer, ids: tuple[int, int], matches: Matches,
-    options: ReconstructOptions, matching_width: int, traits: dict | None = None,
+    options: ReconstructOptions, matching_width: int, matcher: object,
 ) -> str:
-    """Two-view verification (:func:`~edm_sfm.geometry.verify.verify_matches`), quantisation of the inliers,
+    """Two-view verification (:func:`~edm_sfm.matching.base.verify_pair`), quantisation of the inliers,
     and the database write of one pair. Returns the verdict's one-line reason (e.g. "failed: inliers cover ...")."""
     id_a, id_b = ids
     if len(matches) < options.min_inliers:  # cannot reach min_inliers: the same failure, without a RANSAC
         db.write_pair(id_a, id_b, np.zeros((0, 2), np.uint32), PairGeometry.from_pose("failed", None, None))
         return f"failed: {len(matches)} matches, fewer than {options.min_inliers}"
     max_error_deg = options.max_error_px * 360.0 / matching_width
-    pose, verdict = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, max_error_deg,
-                                   min_inliers=options.min_inliers, **(traits or {}))
+    pose, verdict = verify_pair(matcher, matches, max_error_deg, options.min_inliers)
     status = verdict.status
     if status == "failed":
         index_matches = np.zeros((0, 2), np.uint32)
@@ -269,8 +268,7 @@ def match_into_database(
                 rgb_a, rgb_b = cache.get(infos[i]), cache.get(infos[j])
                 matches = match_pair(matcher, rgb_a, rgb_b, infos[i], infos[j], masks)
                 width = rgb_a.shape[1]
-            reason = _verify_and_store(db, quantizer, (ids[i], ids[j]), matches, options, width,
-                                       verify_traits(matcher))
+            reason = _verify_and_store(db, quantizer, (ids[i], ids[j]), matches, options, width, matcher)
             if reason.startswith("failed"):
                 reasons[failure_kind(reason)] += 1
         counts = {"selected": len(pairs), "matched": len(todo), **_database_pair_statistics(db),
