@@ -12,7 +12,8 @@ import pytest
 
 from edm_sfm.bench.localize import _error, bench_scene, summarize
 from edm_sfm.cli import main
-from edm_sfm.sfm.localize import localize
+from edm_sfm.sfm.localize import localize, rms_radius, small_sample_factor
+from edm_sfm.sfm.map_uncertainty import pose_covariances
 from edm_sfm.sfm.pipeline import ReconstructOptions, reconstruct
 
 OPTIONS = ReconstructOptions(matcher="sift", max_size=512)
@@ -39,7 +40,8 @@ def test_a_left_out_panorama_is_posed_where_it_was(sample, left_out):
     error = _error(record, map_dir / "sparse" / "0", sample["poses"])
     # measured at 512 wide: 8.3 mm (0.1 % of the 8.3 m room) and 0.04 degrees
     assert error["position_m"] < 0.003 * sample["scene_extent"] and error["rotation_deg"] < 0.15, error
-    assert record["inliers"] >= 20 and len(record["matched_with"]) >= 2 and record["sigma_position"] > 0
+    assert record["inliers"] >= 20 and len(record["matched_with"]) >= 2
+    assert record["sigma_position"] > record["sigma_position_map"] > 0  # the map's own share is in it
     lines = (map_dir / "localize" / "poses.txt").read_text().split()
     assert lines[0] == query.name and len(lines) == 8
     assert json.loads((map_dir / "localize" / "results.json").read_text())[0]["ok"]
@@ -105,3 +107,32 @@ def test_a_map_made_by_colmap_itself_localises_with_images_given(left_out, tmp_p
     assert models and max(m.num_reg_images() for m in models.values()) >= 5
     (record,) = localize(tmp_path / "sparse" / "0", [query], images=images, progress=False)
     assert record["ok"] and record["inliers"] >= 20, record["reason"]
+
+
+def test_the_maps_pose_covariances_follow_a_similarity_of_the_map(left_out):
+    """The covariances are the map's own, not its gauge's: a map moved, turned and scaled as a whole gets the
+    same covariances moved, turned and scaled (they would not if the gauge were left in)."""
+    import pycolmap
+
+    map_dir, _ = left_out
+    model = pycolmap.Reconstruction(str(map_dir / "sparse" / "0"))
+    covariances = pose_covariances(model)
+    assert len(covariances) == model.num_reg_images()
+    quaternion = np.array([0.1, 0.2, 0.3, 0.9]) / np.linalg.norm([0.1, 0.2, 0.3, 0.9])
+    scale, turn = 2.5, pycolmap.Rotation3d(quaternion)
+    moved = pycolmap.Reconstruction(model)
+    moved.transform(pycolmap.Sim3d(scale, turn, np.array([1.0, -2.0, 0.5])))
+    Q = turn.matrix()
+    for name, covariance in pose_covariances(moved).items():
+        np.testing.assert_allclose(covariance[:3, :3], Q @ covariances[name][:3, :3] @ Q.T,
+                                   rtol=1e-5, atol=1e-6 * np.abs(covariance[:3, :3]).max())
+        np.testing.assert_allclose(covariance[3:, 3:], scale ** 2 * Q @ covariances[name][3:, 3:] @ Q.T,
+                                   rtol=1e-5, atol=1e-6 * np.abs(covariance[3:, 3:]).max())
+        assert rms_radius(covariance[3:, 3:]) > 0
+
+
+def test_sigmas_from_few_map_panoramas_are_widened_by_students_t():
+    assert small_sample_factor(1000) == pytest.approx(1.0, abs=0.01)
+    assert small_sample_factor(10) == pytest.approx((2.32 / 2.0) ** 2, rel=0.03)  # t(9) at the 2-sigma level
+    assert small_sample_factor(3) > small_sample_factor(5) > small_sample_factor(10)
+    assert rms_radius(np.diag([1.0, 4.0, 4.0])) == pytest.approx(3.0)

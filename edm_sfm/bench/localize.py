@@ -4,9 +4,9 @@ For each scene the whole tour is matched once (``reconstruct``); then for each q
 without it from a copy of that database (:func:`edm_sfm.colmap.database.keep_only` drops the query and its
 pairs, so nothing about it leaks into the map, and the mapper runs again), the query is localised against it
 (:func:`edm_sfm.sfm.localize.localize`), and its pose is compared with the truth after aligning the map to the
-truth (robust Sim(3) of the map's camera centres). *Right* = within 10 cm and 2°. The 1-sigma position
-uncertainty, scaled into metres by the alignment, should cover the true error twice over for most queries:
-``covered_2sigma`` is that fraction. Unrelated queries (other scenes, real rooms) must not be localised.
+truth (robust least-squares Sim(3) of the map's camera centres). *Right* = within 10 cm and 2°. The 1-sigma
+position uncertainty (a root-mean-square radius), scaled into metres by the alignment, should cover the true
+error twice over for most queries: ``covered_2sigma`` is that fraction. Unrelated queries (other scenes, real rooms) must not be localised.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 
 from edm_sfm.colmap.mapping import registered_poses
 from edm_sfm.data.generate import dataset_scenes, load_poses
-from edm_sfm.evaluation import camera_center, world_rotation_offset
+from edm_sfm.evaluation import align_sim3_robust, camera_center
 from edm_sfm.geometry import rotation_angle_deg
 from edm_sfm.images import scan_paths
 from edm_sfm.sfm.localize import localize
@@ -48,23 +48,20 @@ def _map_without(images: Path, full: Path, query: str, out: Path, options: Recon
 
 def _error(record: dict, model_dir: Path, truth: dict) -> dict:
     """Position (m) and rotation (deg) error of a localised query, and its 1-sigma position in metres, in the
-    truth's frame: the map's world rotation from its camera rotations (well posed where the centres are nearly
-    coplanar, as a walk's are), then its scale and offset from the centres (medians)."""
+    truth's frame: the map aligned to the truth by the similarity that fits its camera centres best (least
+    squares on the centres within :data:`RIGHT_M` of the truth after a RANSAC over triplets, so that a map
+    panorama placed wrong does not bend it)."""
     import pycolmap
 
     poses = registered_poses(pycolmap.Reconstruction(str(model_dir)))
     names = sorted(set(poses) & set(truth))
-    offset = world_rotation_offset([poses[n][0] for n in names], [truth[n][0] for n in names])  # R_map ~ R_true G
-    src = np.array([offset @ camera_center(*poses[n]) for n in names])  # map centres turned into the truth's axes
-    dst = np.array([camera_center(*truth[n]) for n in names])
-    ds, dd = src - src.mean(axis=0), dst - dst.mean(axis=0)
-    scale = float(np.median(np.linalg.norm(dd, axis=1) / np.maximum(np.linalg.norm(ds, axis=1), 1e-12)))
-    shift = np.median(dst - scale * src, axis=0)
+    (scale, rotation, shift), _ = align_sim3_robust(np.array([camera_center(*poses[n]) for n in names]),
+                                                    np.array([camera_center(*truth[n]) for n in names]), RIGHT_M)
     R = _rotation(record["cam_from_world"]["quaternion_wxyz"])
-    centre = scale * offset @ np.asarray(record["centre"]) + shift
+    centre = scale * rotation @ np.asarray(record["centre"]) + shift
     R_true, t_true = truth[record["name"]]
     return {"position_m": float(np.linalg.norm(centre - camera_center(R_true, t_true))),
-            "rotation_deg": float(rotation_angle_deg(R @ offset.T, R_true)),
+            "rotation_deg": float(rotation_angle_deg(R @ rotation.T, R_true)),
             "sigma_position_m": float(scale * record["sigma_position"])}
 
 

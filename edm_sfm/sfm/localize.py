@@ -11,8 +11,13 @@ agree with one of the verified pairs (rotation and baseline direction within 5°
 
 Uncertainty: the covariance of (rotation, centre) from the angular residuals of the inliers, cluster-robust
 (the correspondences through one map panorama share its errors, so they count as one unit: the sandwich
-estimator); ``sigma_position`` (map units) and ``sigma_rotation_deg`` are the square roots of the largest
-eigenvalues. It does not know the map's own error against the world.
+estimator), widened for the few units it rests on (Student's t with one less degree of freedom than map
+panoramas, so that two sigma stays a 95 % bound when the sigma itself is estimated from 3 or 10 of them), plus
+what the query inherits from the map: the pose covariance of the map panoramas it went through
+(:mod:`edm_sfm.sfm.map_uncertainty`; ``sigma_position_map`` alone), which the residuals cannot see.
+``sigma_position`` (map units) and ``sigma_rotation_deg`` are root-mean-square radii, the square roots of the
+traces: a 3-D error is then within two sigma with about 95 % probability or more whatever the covariance's
+shape (the largest axis alone, used before, covers an isotropic 3-D error at two sigma only 74 % of the time).
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import json
 import logging
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import cv2
@@ -38,6 +44,7 @@ from ..matching import load_matcher
 from ..matching.base import FeatureMatcher, Matches, verify_pair
 from ..matching.sift import mutual_ratio_matches
 from .pipeline import FeatureStore, ReconstructOptions, _ImageCache, match_pair
+from .map_uncertainty import pose_covariances
 from .resection import ResectionOptions, agrees, pose_from_points
 from .view_graph import Edge
 
@@ -99,6 +106,11 @@ class Map:
         mask_file = folder / "masks" / "camera_fixed.png"
         camera_fixed = cv2.imread(str(mask_file), cv2.IMREAD_GRAYSCALE) > 0 if mask_file.is_file() else None
         return cls(folder, model, infos, options, observations, camera_fixed)
+
+    @cached_property
+    def pose_covariances(self) -> dict[str, np.ndarray]:
+        """Per map panorama, the 6x6 covariance of its (world rotation, centre) (:mod:`.map_uncertainty`)."""
+        return pose_covariances(self.model)
 
     def mask(self, info: ImageInfo) -> np.ndarray | None:
         """The keep-mask of a panorama (map or query) at full size: the camera-fixed content and the nadir cap
@@ -195,7 +207,45 @@ def _covariance(pose: tuple[np.ndarray, np.ndarray], rays: np.ndarray, points: n
         score = J[rows == cluster].T @ r[rows == cluster]
         meat += np.outer(score, score)
     groups = len(np.unique(clusters))
-    return bread @ meat @ bread * (groups / max(groups - 1, 1))
+    return bread @ meat @ bread * (groups / max(groups - 1, 1)) * small_sample_factor(groups)
+
+
+def small_sample_factor(units: int, level: float = 0.9545) -> float:
+    """Variance factor ``(t / z)^2`` that makes a two-sigma interval from ``units`` independent units keep its
+    ``level`` (the normal two-sigma level): Student's t quantile with ``units - 1`` degrees of freedom over the
+    normal one (1 for many units; 1.6 for 10, 19 for 2)."""
+    from scipy.stats import norm, t
+
+    q = 0.5 + level / 2
+    return float((t.ppf(q, max(units - 1, 1)) / norm.ppf(q)) ** 2)
+
+
+def rms_radius(covariance: np.ndarray) -> float:
+    """The root-mean-square length of an error with this covariance: the square root of its trace."""
+    return float(np.sqrt(max(float(np.trace(covariance)), 0.0)))
+
+
+def _map_covariance(lmap: Map, names: list[str], weights: np.ndarray, pose: tuple[np.ndarray, np.ndarray]
+                    ) -> np.ndarray:
+    """6x6 covariance of (rotation vector, centre) of the query, as :func:`_covariance`'s, that it inherits from
+    the map: the pose errors of the map panoramas it was localised through (their share of the inliers as
+    weights), each carried to the query as a rigid error of the map around that panorama (its turn ``rho``
+    turns the query by ``-R rho`` and moves its centre by ``rho x (c - c_map)``)."""
+    R, t = pose
+    centre = -R.T @ t
+    total = np.zeros((6, 6))
+    for name, weight in zip(names, weights):
+        covariance = lmap.pose_covariances.get(name)
+        if covariance is None or weight <= 0:
+            continue
+        image = lmap.model.find_image_with_name(name)
+        lever = centre - np.asarray(image.projection_center())
+        J = np.zeros((6, 6))
+        J[:3, :3] = -R
+        J[3:, :3] = -np.array([[0.0, -lever[2], lever[1]], [lever[2], 0.0, -lever[0]], [-lever[1], lever[0], 0.0]])
+        J[3:, 3:] = np.eye(3)
+        total += weight * J @ covariance @ J.T
+    return total
 
 
 def _failed(name: str, reason: str, **extra) -> dict:
@@ -264,7 +314,10 @@ def localize_one(lmap: Map, matching: _Matching, query: ImageInfo, options: Loca
     rays = sphere.pixel_to_bearing(pixels, query.width, query.height)
     max_error_deg = resection.max_error_px * 360.0 / query.width
     inliers = np.degrees(sphere.angle_between(points @ found[0].T + found[1], rays)) < max_error_deg
-    covariance = _covariance(found, rays[inliers], points[inliers], sources[inliers])
+    measured = _covariance(found, rays[inliers], points[inliers], sources[inliers])
+    shares = np.bincount(sources[inliers], minlength=len(verified)) / max(int(inliers.sum()), 1)
+    inherited = _map_covariance(lmap, [name for _, name, _, _ in verified], shares, found)
+    covariance = measured + inherited
     R, t = found
     quaternion = pycolmap.Rotation3d(R).quat  # x, y, z, w
     _, first = np.unique(point_ids[inliers], return_index=True)  # one observation per 3D point
@@ -276,8 +329,9 @@ def localize_one(lmap: Map, matching: _Matching, query: ImageInfo, options: Loca
             "centre": [float(v) for v in -R.T @ t],
             **extra, "inliers": int(inliers.sum()),
             "covariance_rotvec_centre": np.round(covariance, 12).tolist(),
-            "sigma_position": float(np.sqrt(max(np.linalg.eigvalsh(covariance[3:, 3:]).max(), 0.0))),
-            "sigma_rotation_deg": float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(covariance[:3, :3]).max(), 0.0)))),
+            "sigma_position": rms_radius(covariance[3:, 3:]),
+            "sigma_rotation_deg": float(np.degrees(rms_radius(covariance[:3, :3]))),
+            "sigma_position_map": rms_radius(inherited[3:, 3:]),
             "seconds": round(time.perf_counter() - start, 3), "seconds_matching": round(seconds_matching, 3),
             "_registration": registration}
 
