@@ -9,8 +9,8 @@ import signal
 import sys
 from pathlib import Path
 
-from . import __version__
-from .errors import InputError
+from .. import __version__
+from ..errors import InputError
 
 EPILOG = """examples:
   edm-sfm demo                                  reconstruct the bundled synthetic sample, print accuracy
@@ -23,8 +23,8 @@ camera x right, y down, z forward; the model opens in COLMAP's GUI (File > Impor
 
 
 def _add_reconstruct(sub: argparse._SubParsersAction) -> None:
-    from .matching import MATCHERS
-    from .sfm.pipeline import MAPPERS, POSE_GRAPH_LOSSES, ReconstructOptions
+    from ..matching import MATCHERS
+    from ..sfm.pipeline import MAPPERS, POSE_GRAPH_LOSSES, ReconstructOptions
 
     defaults = ReconstructOptions()
     p = sub.add_parser(
@@ -118,8 +118,8 @@ def _matcher_options(args: argparse.Namespace, matcher: str = "edm") -> dict:
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
-    from .dense.pipeline import DenseOptions
-    from .sfm.pipeline import ReconstructOptions, reconstruct
+    from ..dense.pipeline import DenseOptions
+    from ..sfm.pipeline import ReconstructOptions, reconstruct
 
     if args.window is not None and args.pairs != "sequential":
         raise InputError(f"--window {args.window}: only with --pairs sequential")
@@ -148,7 +148,7 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
 
 
 def _add_dense(sub: argparse._SubParsersAction) -> None:
-    from .dense.pipeline import add_dense_arguments
+    from ..dense.pipeline import add_dense_arguments
 
     p = sub.add_parser("dense", parents=[_common()], help="EDM depth maps, dense coloured cloud and mesh of a model",
                        description="For every registered panorama of OUT/sparse/0, match its most covisible "
@@ -165,7 +165,7 @@ def _add_dense(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_dense(args: argparse.Namespace) -> int:
-    from .dense.pipeline import dense_options
+    from ..dense.pipeline import dense_options
 
     images = args.images_dir
     if images is None:
@@ -178,8 +178,8 @@ def _cmd_dense(args: argparse.Namespace) -> int:
 
 
 def _run_dense(out: Path, images: Path, args: argparse.Namespace, options) -> None:
-    from .dense.pipeline import dense_reconstruct
-    from .matching import load_matcher
+    from ..dense.pipeline import dense_reconstruct
+    from ..matching import load_matcher
 
     matcher = load_matcher("edm", sample="dense", **_matcher_options(args))
     report = dense_reconstruct(out, images, matcher, options, progress=not args.quiet)
@@ -188,7 +188,7 @@ def _run_dense(out: Path, images: Path, args: argparse.Namespace, options) -> No
 
 
 def _add_match(sub: argparse._SubParsersAction) -> None:
-    from .matching import MATCHERS
+    from ..matching import MATCHERS
 
     p = sub.add_parser("match", parents=[_common()], help="match two panoramas and draw the matches",
                        description="Match panoramas A and B, verify the pair on the sphere and draw the matches "
@@ -206,10 +206,10 @@ def _add_match(sub: argparse._SubParsersAction) -> None:
 def _cmd_match(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .images import read_rgb
-    from .matching import load_matcher
-    from .matching.base import verify_pair
-    from .viz import draw_matches, write_rgb
+    from ..images import read_rgb
+    from ..matching import load_matcher
+    from ..matching.base import verify_pair
+    from ..viz import draw_matches, write_rgb
 
     if args.out.suffix.lower() not in (".png", ".jpg", ".jpeg"):
         raise InputError(f"--out {args.out}: the picture must be .png, .jpg or .jpeg")
@@ -229,8 +229,8 @@ def _cmd_match(args: argparse.Namespace) -> int:
 
 
 def _add_localize(sub: argparse._SubParsersAction) -> None:
-    from .matching import MATCHERS
-    from .sfm.localize import LocalizeOptions
+    from ..matching import MATCHERS
+    from ..sfm.localize import LocalizeOptions
 
     defaults = LocalizeOptions()
     p = sub.add_parser("localize", parents=[_common()], help="the pose of new panoramas in an existing map",
@@ -256,7 +256,7 @@ def _add_localize(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_localize(args: argparse.Namespace) -> int:
-    from .sfm.localize import LocalizeOptions, localize
+    from ..sfm.localize import LocalizeOptions, localize
 
     options = LocalizeOptions(top_k=args.top_k, candidates=args.candidates)
     results = localize(args.map, args.queries, args.images, args.matcher, options, progress=not args.quiet,
@@ -275,7 +275,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 
 
 def _add_export(sub: argparse._SubParsersAction) -> None:
-    from .export import FORMATS
+    from ..export import FORMATS
 
     p = sub.add_parser("export", parents=[_common()], help="a reconstruction as pinhole views for 3DGS / NeRF tools",
                        description="Render every registered panorama of OUT into virtual pinhole views and write "
@@ -296,7 +296,7 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from .export import export
+    from ..export import export
 
     summary = export(args.out, args.dest, args.fmt, args.views, args.size, args.fov, args.points,
                      progress=not args.quiet)
@@ -306,8 +306,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:
-    from .matching import MATCHERS
-    from .sfm.pipeline import MAPPERS
+    from ..matching import MATCHERS
+    from ..sfm.pipeline import MAPPERS
 
     p = sub.add_parser("demo", parents=[_common()], help="reconstruct the bundled synthetic sample and print its accuracy",
                        description="Render the bundled synthetic indoor sample (deterministic, cached), reconstruct "
@@ -320,7 +320,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from .demo import format_table, run_demo
+    from ..demo import format_table, run_demo
 
     summary = run_demo(args.out, matcher=args.matcher, mapper=args.mapper, progress=not args.quiet)
     if not args.quiet:
@@ -348,8 +348,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add in (_add_reconstruct, _add_match, _add_localize, _add_export, _add_demo, _add_dense):
         add(sub)
-    from .data.cli import register as register_data
-    from .train.cli import register as register_train
+    from ..data.cli import register as register_data
+    from ..train.cli import register as register_train
 
     register_data(sub)
     register_train(sub)
@@ -358,15 +358,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
-    from .bench.dense import register as register_dense
-    from .bench.edm_stages import register as register_edm_stages
-    from .bench.features import register as register_features
-    from .bench.localize import register as register_localize
-    from .bench.sfm import register as register_sfm
-    from .bench.sift import register as register_sift
-    from .bench.tour import register as register_tour
-    from .bench.two_view import register as register_two_view
-    from .bench.verify import register as register_verify
+    from ..bench.dense import register as register_dense
+    from ..bench.edm_stages import register as register_edm_stages
+    from ..bench.features import register as register_features
+    from ..bench.localize import register as register_localize
+    from ..bench.sfm import register as register_sfm
+    from ..bench.sift import register as register_sift
+    from ..bench.tour import register as register_tour
+    from ..bench.two_view import register as register_two_view
+    from ..bench.verify import register as register_verify
 
     bench = sub.add_parser("bench", help="benchmarks that print numbers: two-view AUC, mappers, dense, whole tours, "
                            "SIFT against COLMAP's, verification, localisation",
@@ -412,7 +412,3 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("edm-sfm: interrupted (re-run the same command to resume)", file=sys.stderr)
         return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())
