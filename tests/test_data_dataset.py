@@ -17,7 +17,7 @@ from edm_sfm.data import correspondence as corr
 from edm_sfm.data import generate as gen
 from edm_sfm.data import layouts
 from edm_sfm.data import textures as tx
-from edm_sfm.data.cli import histogram, register
+from edm_sfm.cli.data import histogram, register
 from edm_sfm.data.dataset import PairDataset
 from edm_sfm.errors import InputError
 

@@ -148,7 +148,7 @@ def test_real_replica_views_read() -> None:
 def test_data_replica_command_writes_scene_folders(views, tmp_path) -> None:
     import argparse
 
-    from edm_sfm.data.cli import register
+    from edm_sfm.cli.data import register
     from edm_sfm.data.generate import read_pairs
 
     _, views = views

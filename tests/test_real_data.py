@@ -78,7 +78,7 @@ def test_mixed_pairs_keep_their_shares():
 
 
 def test_train_on_two_datasets_with_shares(tmp_path, rotation_scene, capsys):
-    from edm_sfm.train.cli import register
+    from edm_sfm.cli.train import register
 
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers(dest="command"))

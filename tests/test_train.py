@@ -123,7 +123,7 @@ def test_train_command(tmp_path, monkeypatch, capsys):
     import argparse
 
     import edm_sfm.data.dataset as dataset_module
-    from edm_sfm.train.cli import register
+    from edm_sfm.cli.train import register
 
     made = {}
 
@@ -151,7 +151,7 @@ def test_train_and_bench_on_a_generated_scene(tmp_path):
     generate = pytest.importorskip("edm_sfm.data.generate")
     from edm_sfm.bench.two_view import run_two_view
     from edm_sfm.matching.edm import load_edm_matcher
-    from edm_sfm.train.cli import register
+    from edm_sfm.cli.train import register
 
     list(generate.synthesize(tmp_path / "data", 1, generate.SynthConfig(views=3, width=128, height=64), threads=1))
     parser = argparse.ArgumentParser()

@@ -210,10 +210,9 @@ def format_table(result: dict) -> str:
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``dense`` to a ``bench`` command's subparsers."""
-    from ..cli import _common
-    from ..dense.pipeline import add_dense_arguments
+    from ..cli.common import add_dense_arguments, common_parser
 
-    p = subparsers.add_parser("dense", parents=[_common()], help="dense cloud accuracy / completeness on the sample or a data-engine scene",
+    p = subparsers.add_parser("dense", parents=[common_parser()], help="dense cloud accuracy / completeness on the sample or a data-engine scene",
                               description=__doc__.split("\n\n")[0])
     p.add_argument("--work", type=Path, default=Path("edm-sfm-bench-dense"), help="working folder (default %(default)s)")
     p.add_argument("--weights", type=Path, default=None, help="EDM weights (default: the shipped ones)")
@@ -229,7 +228,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def _cmd_dense(args: argparse.Namespace) -> int:
-    from ..dense.pipeline import dense_options
+    from ..cli.common import dense_options
 
     options = dense_options(args)
     if args.scene is not None:

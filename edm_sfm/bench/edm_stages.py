@@ -105,9 +105,9 @@ def format_table(result: dict) -> str:
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``edm-stages`` to a ``bench`` command's subparsers."""
-    from ..cli import _common
+    from ..cli.common import common_parser
 
-    p = subparsers.add_parser("edm-stages", parents=[_common()], help="EDM's error at every stride and the "
+    p = subparsers.add_parser("edm-stages", parents=[common_parser()], help="EDM's error at every stride and the "
                               "quality of its certainty, on pairs with dense ground truth",
                               description=__doc__.split("\n\n")[0] + ".")
     p.add_argument("dataset", type=Path,

@@ -111,9 +111,9 @@ def format_table(result: dict) -> str:
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``features`` to a ``bench`` command's subparsers."""
-    from ..cli import _common
+    from ..cli.common import common_parser
 
-    p = subparsers.add_parser("features", parents=[_common()], help="which frozen features transfer: nearest-neighbour "
+    p = subparsers.add_parser("features", parents=[common_parser()], help="which frozen features transfer: nearest-neighbour "
                               "matching of XFeat's, EDM's, ALIKED's and DISK's feature maps against dense ground truth",
                               description=__doc__.split("\n\n")[0] + ".")
     p.add_argument("dataset", type=Path,

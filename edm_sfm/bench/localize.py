@@ -112,9 +112,9 @@ def summarize(scenes: list[dict]) -> dict:
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``localize`` to a ``bench`` command's subparsers."""
-    from edm_sfm.cli import _common
+    from edm_sfm.cli.common import common_parser
 
-    p = subparsers.add_parser("localize", parents=[_common()], help="leave-one-out localisation against maps",
+    p = subparsers.add_parser("localize", parents=[common_parser()], help="leave-one-out localisation against maps",
                               description=__doc__.split("\n\n")[0])
     p.add_argument("dataset", type=Path, help="a dataset folder of `edm-sfm data synth` (or one scene folder)")
     p.add_argument("--work", type=Path, required=True, help="folder for the maps")

@@ -337,9 +337,9 @@ def _ints(text: str) -> list[int]:
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``sfm`` to a ``bench`` command's subparsers."""
-    from edm_sfm.cli import _common  # -q / -v like every other command
+    from edm_sfm.cli.common import common_parser
 
-    p = subparsers.add_parser("sfm", parents=[_common()],
+    p = subparsers.add_parser("sfm", parents=[common_parser()],
                               help="mappers on synthetic ERP databases: registration, pose errors, time",
                               description=__doc__.split("\n\n")[0])
     p.add_argument("--layouts", default=",".join(LAYOUTS), help="comma-separated (default %(default)s)")

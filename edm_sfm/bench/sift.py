@@ -244,9 +244,9 @@ def make_rotated_copies(source: Path, out: Path, width: int = 1024, seed: int = 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``sift`` to a ``bench`` command's subparsers."""
-    from edm_sfm.cli import _common
+    from edm_sfm.cli.common import common_parser
 
-    p = subparsers.add_parser("sift", parents=[_common()],
+    p = subparsers.add_parser("sift", parents=[common_parser()],
                               help="our SIFT pipeline against COLMAP's own SIFT on the same panoramas",
                               description=__doc__.split("\n\n")[1].replace("\n", " ") + " Set OMP_NUM_THREADS to "
                               "--threads for numpy's share of ours.")

@@ -98,9 +98,9 @@ def format_table(scenes: list[dict]) -> str:
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``tour`` to a ``bench`` command's subparsers."""
-    from edm_sfm.cli import _common
+    from edm_sfm.cli.common import common_parser
 
-    p = subparsers.add_parser("tour", parents=[_common()],
+    p = subparsers.add_parser("tour", parents=[common_parser()],
                               help="matcher + mapper on rendered walk-throughs: registration and pose errors",
                               description=__doc__.split("\n\n")[0] + " Make scenes with e.g. `edm-sfm data synth "
                               "TOURS --scenes 6 --views-per-scene 12 --size 1024x512 --finish textureless --split test`.")

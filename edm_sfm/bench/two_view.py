@@ -247,9 +247,9 @@ def _build_one(name: str, options: dict, weights: str | None, device: str):
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``two-view`` to a ``bench`` command's subparsers."""
-    from ..cli import _common  # -q / -v like every other command
+    from ..cli.common import common_parser
 
-    p = subparsers.add_parser("two-view", parents=[_common()], help="relative-pose AUC@5/10/20 of matchers on a dataset",
+    p = subparsers.add_parser("two-view", parents=[common_parser()], help="relative-pose AUC@5/10/20 of matchers on a dataset",
                               description=__doc__.split("\n\n")[0])
     p.add_argument("dataset", type=Path, help="a scene folder or a root of scene folders")
     p.add_argument("--matcher", nargs="+", default=["sift"], help="matchers to compare: sift, edm, edm-raw (EDM without "

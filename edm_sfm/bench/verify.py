@@ -262,9 +262,9 @@ def format_table(summary: dict) -> str:
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``verify`` to a ``bench`` command's subparsers."""
-    from edm_sfm.cli import _common
+    from edm_sfm.cli.common import common_parser
 
-    p = subparsers.add_parser("verify", parents=[_common()],
+    p = subparsers.add_parser("verify", parents=[common_parser()],
                               help="false-accept / true-accept rates of two-view verification",
                               description=__doc__.split("\n\n")[0])
     p.add_argument("--work", type=Path, required=True, help="folder for cached matches (re-used by later runs)")

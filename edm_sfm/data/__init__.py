@@ -5,8 +5,9 @@
 * :mod:`~edm_sfm.data.generate` - dataset folders (images, depth, sparse, pairs.txt, scene.ply);
 * :mod:`~edm_sfm.data.correspondence` - ``gt_warp`` and ``overlap`` from depth and poses;
 * :mod:`~edm_sfm.data.dataset` - ``PairDataset`` (torch) with the azimuth-roll augmentation;
-* :mod:`~edm_sfm.data.readers` - Stanford2D3D, Matterport3D (prepared ERP), Replica 360;
-* :mod:`~edm_sfm.data.cli` - ``edm-sfm data synth | pairs | show``.
+* :mod:`~edm_sfm.data.readers` - Stanford2D3D, Matterport3D (prepared ERP), Replica 360.
+
+The ``edm-sfm data`` commands are in :mod:`edm_sfm.cli.data`.
 """
 
 from edm_sfm.data.synthetic import load_poses, make_sample, render_erp, render_view, sample_scene, sample_trajectory

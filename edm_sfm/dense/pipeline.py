@@ -61,28 +61,6 @@ class DenseOptions:
 Pose = tuple[np.ndarray, np.ndarray]
 
 
-def add_dense_arguments(parser) -> None:
-    """The dense-stage options shared by ``edm-sfm dense`` and ``edm-sfm bench dense``."""
-    d = DenseOptions()
-    parser.add_argument("--partners", type=int, default=d.partners, help="pairs per panorama (default %(default)s)")
-    parser.add_argument("--width", type=int, default=d.width, help="depth-map width (default %(default)s)")
-    parser.add_argument("--epipolar-radius", type=int, default=d.epipolar_radius, metavar="PX",
-                        help="slide each match up to PX pixels along its epipolar arc to the best photometric "
-                        "correlation before triangulating; 0: triangulate the matcher's warp as it is "
-                        "(default %(default)s)")
-
-
-def dense_options(args) -> DenseOptions:
-    """:class:`DenseOptions` from the arguments of :func:`add_dense_arguments`."""
-    if args.partners < 1:
-        raise InputError(f"--partners {args.partners}: must be at least 1")
-    if args.width < 64 or args.width % 2:
-        raise InputError(f"--width {args.width}: the depth maps need an even width of at least 64 pixels")
-    if args.epipolar_radius < 0:
-        raise InputError("--epipolar-radius must be 0 or more")
-    return DenseOptions(partners=args.partners, width=args.width, epipolar_radius=args.epipolar_radius)
-
-
 def covisible_partners(model: pycolmap.Reconstruction, count: int) -> dict[str, list[str]]:
     """For every registered image, the ``count`` images sharing the most 3-D points with it; a model
     without points (poses only) falls back to the nearest camera centres."""

@@ -6,7 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
-from .config import TrainConfig
+from ..train.config import TrainConfig
+from .common import common_parser
 
 EPILOG = """examples:
   edm-sfm train data/synthetic runs/small --steps 20000 --size 320 160 --init xfeat --lr-encoder 1e-4
@@ -23,10 +24,8 @@ EPILOG = """examples:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``train`` command to the top-level subparsers."""
-    from ..cli import _common  # -q / -v like every other command
-
     d = TrainConfig(out="")
-    p = subparsers.add_parser("train", parents=[_common()], help="train the EDM matcher on a pair dataset",
+    p = subparsers.add_parser("train", parents=[common_parser()], help="train the EDM matcher on a pair dataset",
                               description="Train EDM with the paper's loss (1 - cos at every stride + 0.01 BCE), "
                               "AdamW with two learning rates and azimuth-roll augmentation. Writes OUT/log.csv, "
                               "OUT/checkpoints/last.pt and OUT/model.safetensors.",
@@ -91,7 +90,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import torch
 
     from ..errors import InputError
-    from .loop import train
+    from ..train.loop import train
 
     if args.threads:
         torch.set_num_threads(args.threads)

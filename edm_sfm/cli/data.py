@@ -12,21 +12,20 @@ from pathlib import Path
 
 import numpy as np
 
-from edm_sfm.errors import InputError
+from ..errors import InputError
+from .common import common_parser
 
 HISTOGRAM_BINS = np.linspace(0.0, 1.0, 11)
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``data`` with ``synth``, ``pairs`` and ``show`` to an argparse sub-parser collection."""
-    from ..cli import _common  # -q / -v like every other command
-
     data = subparsers.add_parser("data", help="synthetic training data, pair lists, ground-truth pictures",
                                  description="Make and inspect ERP datasets (one folder per scene: images/, "
                                  "depth/, sparse/, pairs.txt, scene.ply).")
     sub = data.add_subparsers(dest="data_command", required=True)
 
-    p = sub.add_parser("synth", parents=[_common()], help="render a synthetic indoor dataset (resumable)",
+    p = sub.add_parser("synth", parents=[common_parser()], help="render a synthetic indoor dataset (resumable)",
                        description="Render procedural indoor scenes (rooms, L-shapes, corridors, suites of rooms "
                        "joined by doorways) along walk-through trajectories. Scenes already complete in OUT are "
                        "skipped.")
@@ -51,7 +50,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="render threads (default: CPU count)")
     p.set_defaults(func=_cmd_synth)
 
-    p = sub.add_parser("pairs", parents=[_common()], help="list the pairs of a dataset with overlap >= a threshold",
+    p = sub.add_parser("pairs", parents=[common_parser()], help="list the pairs of a dataset with overlap >= a threshold",
                        description="Read every scene's pairs.txt (or compute it from depth and poses where missing) "
                        "and print the pairs with overlap >= --min-overlap and a histogram of all overlaps.")
     p.add_argument("dataset", type=Path, help="dataset folder (scene folders) or one scene folder")
@@ -59,7 +58,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="write the pairs here ('scene/a scene/b overlap')")
     p.set_defaults(func=_cmd_pairs)
 
-    p = sub.add_parser("show", parents=[_common()], help="draw A, B and B warped into A times the GT certainty",
+    p = sub.add_parser("show", parents=[common_parser()], help="draw A, B and B warped into A times the GT certainty",
                        description="NAME_A / NAME_B are image names; with a dataset of several scenes write "
                        "them as SCENE/NAME.")
     p.add_argument("dataset", type=Path)
@@ -68,7 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="picture to write (PNG or JPEG)")
     p.set_defaults(func=_cmd_show)
 
-    p = sub.add_parser("replica", parents=[_common()], help="semi-real test scenes from Replica 360 views",
+    p = sub.add_parser("replica", parents=[common_parser()], help="semi-real test scenes from Replica 360 views",
                        description="For every NAME-rgb.png / NAME-depth.dpt in SRC (one ERP view with metric depth), "
                        "write a scene folder OUT/NAME with that view and three re-renderings from shifted and turned "
                        "cameras (the depth-lifted panorama splatted with a z-buffer), with exact poses, depth and "
@@ -78,7 +77,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("out", type=Path, help="output dataset folder")
     p.set_defaults(func=_cmd_replica)
 
-    p = sub.add_parser("rotations", parents=[_common()], help="rotation pairs of real panoramas (exact ground truth)",
+    p = sub.add_parser("rotations", parents=[common_parser()], help="rotation pairs of real panoramas (exact ground truth)",
                        description="For every panorama in SRC, write a scene folder OUT/NAME with it and turned copies "
                        "(any yaw, pitch and roll up to --max-tilt), each with its own exposure, white balance, noise and "
                        "JPEG, poses.json and pairs.txt: matching under real appearance with exact ground truth (no "
@@ -97,7 +96,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def _cmd_rotations(args: argparse.Namespace) -> int:
-    from .rotations import convert_rotations
+    from ..data.rotations import convert_rotations
 
     if args.copies < 1:
         raise InputError(f"--copies {args.copies}: must be at least 1")
@@ -107,7 +106,7 @@ def _cmd_rotations(args: argparse.Namespace) -> int:
 
 
 def _cmd_replica(args: argparse.Namespace) -> int:
-    from .readers import REPLICA_SHIFTS, REPLICA_YAWS, read_replica, replica_pairs, write_scene
+    from ..data.readers import REPLICA_SHIFTS, REPLICA_YAWS, read_replica, replica_pairs, write_scene
 
     if not args.src.is_dir():
         raise InputError(f"{args.src}: not a folder")
@@ -134,8 +133,7 @@ def _format_histogram(overlaps: list[float]) -> str:
 
 
 def _cmd_synth(args: argparse.Namespace) -> int:
-    from edm_sfm.data.generate import SynthConfig, synthesize
-
+    from ..data.generate import SynthConfig, synthesize
     from ..images import parse_size
 
     width, height = parse_size(args.size)
@@ -152,7 +150,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
 
 def _scene_pairs(scene: Path) -> list[tuple[str, str, float]]:
-    from edm_sfm.data.generate import load_poses, pair_overlaps, read_pairs, write_pairs
+    from ..data.generate import load_poses, pair_overlaps, read_pairs, write_pairs
 
     if (scene / "pairs.txt").exists():
         return read_pairs(scene / "pairs.txt")
@@ -211,8 +209,8 @@ def _resolve(dataset: Path, name: str) -> tuple[Path, str]:
 def _cmd_show(args: argparse.Namespace) -> int:
     import cv2
 
-    from edm_sfm.data import correspondence as corr
-    from edm_sfm.data.generate import load_poses
+    from ..data import correspondence as corr
+    from ..data.generate import load_poses
 
     (scene_a, a), (scene_b, b) = _resolve(args.dataset, args.name_a), _resolve(args.dataset, args.name_b)
     if scene_a != scene_b:

@@ -1,0 +1,98 @@
+"""``edm-sfm reconstruct IMAGES OUT``: panoramas -> COLMAP database, model, PLY and report."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ..errors import InputError
+from .common import add_aliked, add_weights, common_parser, matcher_options
+from .dense import run_dense
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``reconstruct`` to the top-level subparsers."""
+    from ..matching import MATCHERS
+    from ..sfm.pipeline import MAPPERS, POSE_GRAPH_LOSSES, ReconstructOptions
+
+    defaults = ReconstructOptions()
+    p = subparsers.add_parser(
+        "reconstruct", parents=[common_parser()],
+        help="panoramas -> COLMAP database, model, PLY and report",
+        description="Match every selected pair of panoramas, verify it on the sphere, write a COLMAP database "
+        "(EQUIRECTANGULAR cameras) and run a mapper. Re-running on the same OUT resumes: pairs already in "
+        "OUT/database.db are not matched again.",
+    )
+    p.add_argument("images", type=Path, help="folder of equirectangular panoramas (2:1)")
+    p.add_argument("out", type=Path, help="output folder")
+    p.add_argument("--matcher", choices=MATCHERS, default=defaults.matcher,
+                   help="feature matcher (default %(default)s: ALIKED + LightGlue, trained on real photographs); "
+                   "aliked+sift pools both matchers' matches, which placed more of the rendered empty-home tours "
+                   "right (46 of 48 against 44) for about 1.1x the time")
+    p.add_argument("--mapper", choices=MAPPERS, default=defaults.mapper, help="pose solver (default %(default)s)")
+    p.add_argument("--max-size", type=int, default=defaults.max_size, metavar="PX",
+                   help="match at most this width in pixels; 0: full resolution (default %(default)s: a Ricoh "
+                        "Theta's full size, the most accurate measured: on the 2048-wide empty-home test tours 44 of "
+                        "48 placed right against 32 at 1024, for about 3x the matching time; larger panoramas are "
+                        "matched at it so that memory stays bounded); outputs stay full size")
+    p.add_argument("--mask-nadir", type=float, default=None, metavar="DEG",
+                   help="ignore the bottom DEG degrees around the nadir (tripod, photographer)")
+    p.add_argument("--masks", type=Path, default=None, metavar="DIR",
+                   help="folder of masks <image name>.png (non-zero = use), as COLMAP expects")
+    p.add_argument("--no-auto-mask", dest="auto_mask", action="store_false",
+                   help="do not detect camera-fixed content (a tripod, a hand, a logo: the same pixels in every "
+                   "panorama, which would match itself) to ignore; by default it is found from the panoramas "
+                   "(at least 4) and written to OUT/masks/camera_fixed.png, its extent to report.json")
+    p.add_argument("--pairs", choices=("exhaustive", "sequential"), default=defaults.pairs,
+                   help="which pairs to match (default %(default)s)")
+    p.add_argument("--window", type=int, default=None,
+                   help=f"with --pairs sequential: match frames at most this far apart (default {defaults.window})")
+    p.add_argument("--cell-size", type=float, default=defaults.cell_size, metavar="PX",
+                   help="merge match locations within cells of this size into one keypoint (default %(default)s)")
+    p.add_argument("--max-error", type=float, default=defaults.max_error_px, metavar="PX",
+                   help="two-view inlier threshold in pixels at matching resolution (default %(default)s)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="OUT was matched with other settings (matcher, size, threshold, masks): delete its matches "
+                   "and dense outputs and match again (without it such a re-run stops with the differences)")
+    p.add_argument("--scale-from", default=None, metavar="SPEC",
+                   help="with --mapper gtsam: metric scale from camera-height=1.6 (metres above the floor) or "
+                   "distance=NAME_A,NAME_B,METRES (default: median neighbour baseline = 1)")
+    p.add_argument("--pose-graph-loss", choices=POSE_GRAPH_LOSSES, default=None,
+                   help=f"with --mapper gtsam: robust loss of the pose graph (default {defaults.pose_graph_loss}); "
+                   "gnc (graduated non-convexity, truncated "
+                   "least squares) ignores wrong pairs outright where many are wrong (default %(default)s)")
+    add_weights(p)
+    add_aliked(p)
+    p.add_argument("--dense", action="store_true", help="then run `edm-sfm dense OUT` (EDM depth maps, cloud, mesh)")
+    p.set_defaults(func=_cmd_reconstruct)
+
+
+def _cmd_reconstruct(args: argparse.Namespace) -> int:
+    from ..dense.pipeline import DenseOptions
+    from ..sfm.pipeline import ReconstructOptions, reconstruct
+
+    if args.window is not None and args.pairs != "sequential":
+        raise InputError(f"--window {args.window}: only with --pairs sequential")
+    for flag, value in (("--scale-from", args.scale_from), ("--pose-graph-loss", args.pose_graph_loss)):
+        if value is not None and args.mapper != "gtsam":
+            raise InputError(f"{flag} {value}: only with --mapper gtsam (not {args.mapper})")
+    given = {"window": args.window, "pose_graph_loss": args.pose_graph_loss}
+    options = ReconstructOptions(
+        matcher=args.matcher, mapper=args.mapper, max_size=args.max_size or None, mask_dir=args.masks,
+        mask_nadir=args.mask_nadir, pairs=args.pairs, cell_size=args.cell_size, auto_mask=args.auto_mask,
+        max_error_px=args.max_error, scale_from=args.scale_from,
+        matcher_options=matcher_options(args, args.matcher),
+        **{k: v for k, v in given.items() if v is not None},
+    )
+    report = reconstruct(args.images, args.out, options, progress=not args.quiet, overwrite=args.overwrite)
+    if not report["registered"]:
+        pairs = report["pairs"]
+        print(f"edm-sfm: no model: {report.get('no_model_reason', 'no panorama registered')} ({pairs['ok'] + pairs['pure_rotation']} of "
+              f"{pairs['selected']} pairs verified; see {args.out}/report.json)", file=sys.stderr)
+        return 1
+    print(f"registered {report['registered']}/{report['images']} panoramas, {report['points3D']} points "
+          f"-> {args.out}/sparse/0, {args.out}/points.ply, {args.out}/report.json")  # the result: also with -q
+    if args.dense and report["registered"]:
+        run_dense(args.out, args.images, args, DenseOptions())
+    return 0 if report["registered"] else 1
