@@ -1,13 +1,13 @@
 """Two-view benchmark: AUC on known errors, the pose error, a run on the bundled sample, the command."""
 
-import argparse
 import json
 import math
 
 import numpy as np
 import pytest
 
-from edm_sfm.bench.two_view import format_table, pose_auc, pose_error_deg, register, relative_gt, run_two_view
+from edm_sfm.bench.two_view import format_table, pose_auc, pose_error_deg, relative_gt, run_two_view
+from edm_sfm.cli import build_parser
 from edm_sfm.geometry import rotation_from_axis_angle
 from edm_sfm.matching import load_matcher
 
@@ -44,10 +44,7 @@ def test_run_two_view_on_the_sample_and_the_command(sample, capsys):
     r = results["matchers"]["sift"]
     assert results["pairs"] == 2 and len(r["errors_deg"]) == 2 and 0 <= r["auc@5"] <= r["auc@20"] <= 100
     assert r["seconds_per_pair"] > 0 and "sift" in format_table(results)
-    parser = argparse.ArgumentParser()
-    bench = parser.add_subparsers(dest="command").add_parser("bench")
-    register(bench.add_subparsers(dest="bench_command"))
-    args = parser.parse_args(["bench", "two-view", str(sample["out_dir"]), "--max-pairs", "1", "--json"])
+    args = build_parser().parse_args(["bench", "two-view", str(sample["out_dir"]), "--max-pairs", "1", "--json"])
     assert args.func(args) == 0
     printed = json.loads(capsys.readouterr().out)
     assert printed["pairs"] == 1 and "auc@10" in printed["matchers"]["sift"]

@@ -1,7 +1,5 @@
 """The gtsam mapper end to end on a synthetic verified ERP database (the benchmark's generator)."""
 
-import argparse
-
 import numpy as np
 import pycolmap
 import pytest
@@ -132,12 +130,11 @@ def test_output_is_a_colmap_model(mapped, tmp_path):
     assert point.track.length() >= 2
 
 
-def test_bench_register_parses():
-    parser = argparse.ArgumentParser()
-    sub = parser.add_subparsers(dest="command")
-    bench.register(sub)
-    args = parser.parse_args(["sfm", "--views", "10,20", "--layouts", "hall", "--json"])
-    assert args.views == [10, 20] and args.json and args.func is bench.main
+def test_bench_sfm_command_parses():
+    from edm_sfm.cli import build_parser
+
+    args = build_parser().parse_args(["bench", "sfm", "--views", "10,20", "--layouts", "hall", "--json"])
+    assert args.views == [10, 20] and args.layouts == "hall" and args.json and callable(args.func)
 
 
 def test_points_take_colours_from_the_images(database, tmp_path):

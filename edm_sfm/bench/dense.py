@@ -14,9 +14,7 @@ its true poses (no SfM, so no sparse comparison): the dense stage alone on other
 
 from __future__ import annotations
 
-import argparse
 import hashlib
-import json
 import shutil
 from pathlib import Path
 
@@ -206,36 +204,3 @@ def format_table(result: dict) -> str:
     lines.append(f"depth AbsRel {result['depth_absrel']:.4f} | {result['points_per_minute']:.0f} points per minute | "
                  f"{result.get('visible_fraction', float('nan')):.3f} of the true surface is seen by a camera")
     return "\n".join(lines)
-
-
-def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``dense`` to a ``bench`` command's subparsers."""
-    from ..cli.common import add_dense_arguments, common_parser
-
-    p = subparsers.add_parser("dense", parents=[common_parser()], help="dense cloud accuracy / completeness on the sample or a data-engine scene",
-                              description=__doc__.split("\n\n")[0])
-    p.add_argument("--work", type=Path, default=Path("edm-sfm-bench-dense"), help="working folder (default %(default)s)")
-    p.add_argument("--weights", type=Path, default=None, help="EDM weights (default: the shipped ones)")
-    p.add_argument("--matcher", choices=("edm", "oracle"), default="edm",
-                   help="oracle: the true correspondences instead of EDM, the dense stage's own ceiling "
-                   "(default %(default)s)")
-    add_dense_arguments(p)
-    p.add_argument("--scene", type=Path, default=None, metavar="DIR",
-                   help="a scene folder of `edm-sfm data synth` instead of the sample, on its true poses")
-    p.add_argument("--json", action="store_true", help="end with one JSON line")
-    p.set_defaults(func=_cmd_dense)
-    return p
-
-
-def _cmd_dense(args: argparse.Namespace) -> int:
-    from ..cli.common import dense_options
-
-    options = dense_options(args)
-    if args.scene is not None:
-        result = run_scene_bench(args.scene, args.work, args.weights, not args.quiet, args.matcher, options)
-    else:
-        result = run_dense_bench(args.work, args.weights, not args.quiet, args.matcher, options)
-    print(format_table(result))
-    if args.json:
-        print(json.dumps(result))
-    return 0

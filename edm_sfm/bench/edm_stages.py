@@ -13,10 +13,7 @@ errors with a poor AUROC means the network does not know where it is wrong.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-from pathlib import Path
 
 import numpy as np
 
@@ -101,42 +98,3 @@ def format_table(result: dict) -> str:
                      f"{s['within_5deg']:>6.1f} {s['trusted_right']:>15.1f} {s['right_trusted']:>15.1f} "
                      f"{s['auroc']:>6.3f}")
     return "\n".join(lines)
-
-
-def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``edm-stages`` to a ``bench`` command's subparsers."""
-    from ..cli.common import common_parser
-
-    p = subparsers.add_parser("edm-stages", parents=[common_parser()], help="EDM's error at every stride and the "
-                              "quality of its certainty, on pairs with dense ground truth",
-                              description=__doc__.split("\n\n")[0] + ".")
-    p.add_argument("dataset", type=Path,
-                   help="scenes with depth/ and true poses (data synth, data rotations, data replica)")
-    p.add_argument("--weights", default=None, help="EDM safetensors (default: the shipped weights)")
-    p.add_argument("--size", default=None, metavar="WxH", help="input size (default: the weights' training size)")
-    p.add_argument("--min-overlap", type=float, default=0.3,
-                   help="pairs with at least this GT overlap (default %(default)s)")
-    p.add_argument("--max-pairs", type=int, default=None)
-    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
-    p.set_defaults(func=_cmd)
-    return p
-
-
-def _cmd(args: argparse.Namespace) -> int:
-    from ..data.dataset import PairDataset
-    from ..images import parse_size
-    from ..matching.edm.matcher import DEFAULT_WEIGHTS
-    from ..matching.edm.model import load_model
-
-    model = load_model(args.weights or DEFAULT_WEIGHTS)
-    size = tuple(model.config.size)
-    if args.size:
-        size = parse_size(args.size, 32)
-    dataset = PairDataset(args.dataset, size=size, roll_augment=False, min_overlap=args.min_overlap)
-    result = stage_statistics(model, dataset, args.max_pairs, progress=not args.quiet and not args.json)
-    result["dataset"] = str(args.dataset)
-    if args.out:
-        args.out.write_text(json.dumps(result, indent=2))
-    print(json.dumps(result, indent=2) if args.json else format_table(result))
-    return 0

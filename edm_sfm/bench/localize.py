@@ -11,8 +11,6 @@ error twice over for most queries: ``covered_2sigma`` is that fraction. Unrelate
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import shutil
 import time
@@ -21,7 +19,6 @@ from pathlib import Path
 import numpy as np
 
 from edm_sfm.colmap.mapping import registered_poses
-from edm_sfm.data.generate import dataset_scenes, load_poses
 from edm_sfm.evaluation import align_sim3_robust, camera_center
 from edm_sfm.geometry import rotation_angle_deg
 from edm_sfm.images import scan_paths
@@ -108,35 +105,3 @@ def summarize(scenes: list[dict]) -> dict:
             "median_seconds": float(np.median([r["seconds"] for r in rows])) if rows else None,
             "unrelated": sum(s["unrelated"] for s in scenes),
             "unrelated_localised": sum(len(s["unrelated_localised"]) for s in scenes)}
-
-
-def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``localize`` to a ``bench`` command's subparsers."""
-    from edm_sfm.cli.common import common_parser
-
-    p = subparsers.add_parser("localize", parents=[common_parser()], help="leave-one-out localisation against maps",
-                              description=__doc__.split("\n\n")[0])
-    p.add_argument("dataset", type=Path, help="a dataset folder of `edm-sfm data synth` (or one scene folder)")
-    p.add_argument("--work", type=Path, required=True, help="folder for the maps")
-    p.add_argument("--matcher", default="sift", help="matcher of the maps (default %(default)s)")
-    p.add_argument("--max-size", type=int, default=None, metavar="PX", help="matching width (default: full)")
-    p.add_argument("--every", type=int, default=1, metavar="N", help="leave out every N-th panorama (default all)")
-    p.add_argument("--scenes", type=int, default=None, metavar="N", help="only the first N scenes")
-    p.add_argument("--unrelated", type=Path, nargs="*", default=[], help="query files / folders from elsewhere")
-    p.add_argument("--json", action="store_true", help="print one JSON document instead of the summary")
-    p.set_defaults(func=main)
-    return p
-
-
-def main(args: argparse.Namespace) -> int:
-    scenes = dataset_scenes(args.dataset, args.scenes)
-    options = ReconstructOptions(matcher=args.matcher, max_size=args.max_size)
-    results = [bench_scene(scene / "images", load_poses(scene), args.work / scene.name, options, args.every,
-                           args.unrelated if k == 0 else []) for k, scene in enumerate(scenes)]
-    summary = summarize(results)
-    if args.json:
-        print(json.dumps({"scenes": results, "summary": summary}, indent=1))
-    else:
-        for key, value in summary.items():
-            print(f"{key:>22}: {value:.4g}" if isinstance(value, float) else f"{key:>22}: {value}")
-    return 0

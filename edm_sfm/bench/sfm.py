@@ -12,8 +12,6 @@ Sim(3) alignment (:func:`edm_sfm.evaluation.evaluate_poses`).
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import tempfile
 import time
@@ -326,65 +324,3 @@ def summarize(rows: list[dict]) -> dict:
                        "median_position_error_m": float(np.nanmedian(pos)) if np.isfinite(pos).any() else float("nan"),
                        "seconds": round(sum(r["seconds"]["total"] for r in rs), 2)}
     return out
-
-
-# --- command line ----------------------------------------------------------------------------------
-
-
-def _ints(text: str) -> list[int]:
-    return [int(x) for x in text.split(",") if x]
-
-
-def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``sfm`` to a ``bench`` command's subparsers."""
-    from edm_sfm.cli.common import common_parser
-
-    p = subparsers.add_parser("sfm", parents=[common_parser()],
-                              help="mappers on synthetic ERP databases: registration, pose errors, time",
-                              description=__doc__.split("\n\n")[0])
-    p.add_argument("--layouts", default=",".join(LAYOUTS), help="comma-separated (default %(default)s)")
-    p.add_argument("--views", type=_ints, default=[10, 30, 60], help="panoramas per scene (default 10,30,60)")
-    p.add_argument("--seeds", type=_ints, default=[0], help="seeds (default 0)")
-    p.add_argument("--mappers", default=",".join(MAPPERS), help="comma-separated (default %(default)s)")
-    p.add_argument("--outlier-ratio", type=float, default=SceneSpec.outlier_ratio,
-                   help="fraction of random matches per pair (default %(default)s)")
-    p.add_argument("--points", type=int, default=SceneSpec.num_points,
-                   help="surface points per scene; fewer = a more textureless scene (default %(default)s)")
-    p.add_argument("--noise", choices=("pixel", "angular"), default=SceneSpec.noise,
-                   help="keypoint noise model: isotropic in ERP pixels or on the sphere (default %(default)s)")
-    p.add_argument("--wrong-pairs", type=int, default=SceneSpec.wrong_pairs,
-                   help="far pairs given consistent false matches (default %(default)s)")
-    p.add_argument("--wrong-kind", choices=("rotation", "symmetric"), default=SceneSpec.wrong_kind,
-                   help="false pairs as a pure rotation, or as the room turned 180° (a false motion with translation "
-                   "that two-view checks accept) (default %(default)s)")
-    p.add_argument("--timing", type=int, default=0, metavar="N",
-                   help="also time the gtsam mapper alone on an N-panorama hall (e.g. 100)")
-    p.add_argument("--json", action="store_true", help="print one JSON document instead of the table")
-    p.set_defaults(func=main)
-    return p
-
-
-def main(args: argparse.Namespace) -> int:
-    rows = []
-    mappers = [m for m in args.mappers.split(",") if m]
-    for layout in [x for x in args.layouts.split(",") if x]:
-        for views in args.views:
-            for seed in args.seeds:
-                spec = SceneSpec(layout=layout, num_views=views, seed=seed, outlier_ratio=args.outlier_ratio,
-                                 num_points=args.points, wrong_pairs=args.wrong_pairs, noise=args.noise,
-                                 wrong_kind=args.wrong_kind)
-                rows.append(bench_scene(spec, mappers))
-                if not args.json and not getattr(args, "quiet", False):
-                    print(format_table(rows[-1:]).split("\n", 1)[1], flush=True)
-    doc = {"rows": rows, "summary": summarize(rows)}
-    if args.timing:
-        doc["timing"] = bench_scene(SceneSpec(layout="hall", num_views=args.timing, num_points=12000), ["gtsam"])
-    if args.json:
-        print(json.dumps(doc, default=float))
-    else:
-        print(format_table(rows))
-        print(json.dumps(doc["summary"], indent=1))
-        if args.timing:
-            print(format_table([doc["timing"]]))
-            print("gtsam stages (s):", doc["timing"]["mappers"]["gtsam"]["seconds"])
-    return 0

@@ -11,8 +11,6 @@ translation direction within 10°.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import shutil
 import time
@@ -240,59 +238,3 @@ def make_rotated_copies(source: Path, out: Path, width: int = 1024, seed: int = 
     _write_gt_model(out / "sparse", names, poses, width, height, out / ".staging")
     (out / "pairs.txt").write_text("".join(pairs))
     return out
-
-
-def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``sift`` to a ``bench`` command's subparsers."""
-    from edm_sfm.cli.common import common_parser
-
-    p = subparsers.add_parser("sift", parents=[common_parser()],
-                              help="our SIFT pipeline against COLMAP's own SIFT on the same panoramas",
-                              description=__doc__.split("\n\n")[1].replace("\n", " ") + " Set OMP_NUM_THREADS to "
-                              "--threads for numpy's share of ours.")
-    p.add_argument("images", type=Path, help="a folder of ERP panoramas, or a scene folder (images/, sparse/)")
-    p.add_argument("--work", type=Path, required=True,
-                   help="folder for the two sides: WORK/ours/ and WORK/colmap/ are emptied first")
-    p.add_argument("--max-size", type=int, default=None, metavar="PX", help="width both sides work at "
-                   "(default: full resolution)")
-    p.add_argument("--threads", type=int, default=1, help="threads of COLMAP and OpenCV (default %(default)s)")
-    p.add_argument("--max-features", type=int, default=8192, help="per image, both sides (default %(default)s)")
-    p.add_argument("--sift", default="", metavar="K=V,...", help="more options of our SiftMatcher, e.g. "
-                   "contrast_threshold=0.01,dsp_scales=3")
-    p.add_argument("--mapper", default="gtsam", help="mapper run on each database, 'none' to skip "
-                   "(default %(default)s)")
-    p.add_argument("--rotated-from", type=Path, default=None, metavar="SRC", help="first write IMAGES as a scene of "
-                   "SRC's panoramas and rotated, exposure-changed copies (exact ground truth)")
-    p.add_argument("--json", action="store_true", help="print one JSON document instead of the table")
-    p.set_defaults(func=main)
-    return p
-
-
-def parse_options(text: str) -> dict:
-    """``k=v,k=v`` -> a dict of ints, floats or booleans."""
-    from edm_sfm.bench.two_view import parse_key_values
-
-    options = parse_key_values(text, f"--sift {text}")
-    for key, value in options.items():
-        if isinstance(value, str):
-            raise InputError(f"--sift {key}={value}: the value must be a number or true/false")
-    return options
-
-
-def main(args: argparse.Namespace) -> int:
-    if args.rotated_from is not None:
-        if not args.rotated_from.is_dir():
-            raise InputError(f"{args.rotated_from}: no such folder")
-        make_rotated_copies(args.rotated_from, args.images, args.max_size or 1024)
-    if not args.images.is_dir():
-        raise InputError(f"{args.images}: no such folder")
-    options = {"max_features": args.max_features, **parse_options(args.sift)}
-    try:
-        load_matcher("sift", **options)
-    except TypeError as error:
-        raise InputError(f"--sift: {error}") from None
-    mapper = None if args.mapper == "none" else args.mapper
-    result = bench_sift(args.images, args.work, args.max_size, args.threads, options, mapper,
-                        progress=not args.json and not args.quiet)
-    print(json.dumps(result, default=float) if args.json else format_table(result))
-    return 0

@@ -10,8 +10,6 @@ and matcher, so a re-run (or another ``--mappers`` list) re-uses the matching.
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 from pathlib import Path
 
@@ -19,7 +17,7 @@ import numpy as np
 
 from edm_sfm.bench.sfm import MAPPERS, run_one, score
 from edm_sfm.bench.two_view import parse_matcher_spec
-from edm_sfm.data.generate import dataset_scenes, load_poses
+from edm_sfm.data.generate import load_poses
 from edm_sfm.errors import InputError
 from edm_sfm.fileio import safe_name
 from edm_sfm.images import scan_folder
@@ -94,49 +92,3 @@ def format_table(scenes: list[dict]) -> str:
                              f"{r['accurate']:>5}{r['median_rotation_error_deg']:>9.3f}{r['median_position_error_m']:>9.4f}"
                              f"{r['seconds']['total']:>8.2f}")
     return "\n".join(lines)
-
-
-def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``tour`` to a ``bench`` command's subparsers."""
-    from edm_sfm.cli.common import common_parser
-
-    p = subparsers.add_parser("tour", parents=[common_parser()],
-                              help="matcher + mapper on rendered walk-throughs: registration and pose errors",
-                              description=__doc__.split("\n\n")[0] + " Make scenes with e.g. `edm-sfm data synth "
-                              "TOURS --scenes 6 --views-per-scene 12 --size 1024x512 --finish textureless --split test`.")
-    p.add_argument("dataset", type=Path, help="a dataset folder of `edm-sfm data synth` (or one scene folder)")
-    p.add_argument("--work", type=Path, required=True, help="folder for the databases (re-used by later runs)")
-    p.add_argument("--matchers", nargs="+", default=[",".join(MATCHERS)], metavar="M",
-                   help="matcher names, comma-separated, and / or specs NAME:KEY=VALUE,... "
-                        "(e.g. --matchers sift,aliked aliked:detection_threshold=0.1) "
-                        f"(default {','.join(MATCHERS)}; also aliked, disk)")
-    p.add_argument("--max-error-px", type=float, default=ReconstructOptions.max_error_px,
-                   help="two-view inlier threshold in pixels at the matching resolution (default %(default)s)")
-    p.add_argument("--mappers", default=",".join(MAPPERS), help="comma-separated (default %(default)s)")
-    p.add_argument("--pairs", default="exhaustive", help="pair selection as in reconstruct (default %(default)s)")
-    p.add_argument("--scenes", type=int, default=None, metavar="N", help="only the first N scenes")
-    p.add_argument("--json", action="store_true", help="print one JSON document instead of the table")
-    p.set_defaults(func=main)
-    return p
-
-
-def main(args: argparse.Namespace) -> int:
-    scenes = dataset_scenes(args.dataset, args.scenes)
-    matchers = [m for item in args.matchers for m in ([item] if ":" in item else item.split(",")) if m]
-    mappers = [m for m in args.mappers.split(",") if m]
-    for mapper in mappers:
-        if mapper not in MAPPERS:
-            raise InputError(f"unknown mapper {mapper!r} (choose from: {', '.join(MAPPERS)})")
-    progress = not args.json and not getattr(args, "quiet", False)
-    results = []
-    for scene in scenes:
-        results.append(bench_tour(scene, args.work, matchers, mappers, progress, args.pairs, args.max_error_px))
-        if progress:
-            print(format_table(results[-1:]).split("\n", 1)[1], flush=True)
-    doc = {"scenes": results, "summary": summarize(results)}
-    if args.json:
-        print(json.dumps(doc, default=float))
-    else:
-        print(format_table(results))
-        print(json.dumps(doc["summary"], indent=1, default=float))
-    return 0

@@ -2,16 +2,13 @@
 error = max(rotation angle, translation-direction angle folded to [0, 90]), failures 90°, AUC@5/10/20.
 
 ``edm-sfm bench two-view DATASET [--matcher sift edm ...] [--weights W] [--official model.pt] [--json]``.
-``register(bench_subparsers)`` adds the command to a ``bench`` group. A DATASET is one scene folder or a
-root of scene folders (the data engine's layout). A scene holds ``images/``, its true cam_from_world poses
+A DATASET is one scene folder or a root of scene folders (the data engine's layout). A scene holds ``images/``, its true cam_from_world poses
 (``poses.json`` as ``make_sample`` writes, or a ``sparse/`` COLMAP model), optionally ``depth/*.npy`` and
 ``pairs.txt`` (see :func:`load_pairs`).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import time
 from pathlib import Path
@@ -20,7 +17,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import SOLVERS, direction_angle_deg, relative_pose, rotation_angle_deg
+from ..geometry import direction_angle_deg, relative_pose, rotation_angle_deg
 
 THRESHOLDS = (5.0, 10.0, 20.0)
 FAILURE_DEG = 90.0
@@ -243,42 +240,3 @@ def _build_one(name: str, options: dict, weights: str | None, device: str):
     if {"aliked", "disk"} & set(name.split("+")):  # a learned detector, alone or in a union
         return load_matcher(name, **{"device": device, **options})
     return load_matcher(name, **options)
-
-
-def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``two-view`` to a ``bench`` command's subparsers."""
-    from ..cli.common import common_parser
-
-    p = subparsers.add_parser("two-view", parents=[common_parser()], help="relative-pose AUC@5/10/20 of matchers on a dataset",
-                              description=__doc__.split("\n\n")[0])
-    p.add_argument("dataset", type=Path, help="a scene folder or a root of scene folders")
-    p.add_argument("--matcher", nargs="+", default=["sift"], help="matchers to compare: sift, edm, edm-raw (EDM without "
-                   "its photometric match refinement), aliked / disk (ALIKED / DISK + LightGlue); "
-                   "options as NAME:KEY=VALUE,... "
-                   "e.g. aliked:projection=cube (default: sift)")
-    p.add_argument("--weights", default=None, help="EDM weights for --matcher edm (safetensors, or a TorchScript release)")
-    p.add_argument("--official", default=None, metavar="MODEL_PT", help="also benchmark the authors' TorchScript release")
-    p.add_argument("--device", default="auto")
-    p.add_argument("--window", type=int, default=2, help="without pairs.txt: pairs at most this far apart (default 2)")
-    p.add_argument("--min-overlap", type=float, default=0.3, help="minimum GT overlap of a pair (default 0.3)")
-    p.add_argument("--max-pairs", type=int, default=None)
-    p.add_argument("--max-error", type=float, default=0.5, metavar="DEG", help="RANSAC inlier threshold (default 0.5°)")
-    p.add_argument("--solver", choices=SOLVERS, default="five-point",
-                   help="essential-matrix RANSAC: pycolmap's 5-point or the 8-point one (default %(default)s)")
-    p.add_argument("--mask-nadir", type=float, default=0.0, metavar="DEG",
-                   help="drop matches within DEG of the nadir in either panorama (a tripod) (default: 0, none)")
-    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
-    p.set_defaults(func=_cmd_two_view)
-    return p
-
-
-def _cmd_two_view(args: argparse.Namespace) -> int:
-    matchers = build_matchers(args.matcher, args.weights, args.official, args.device)
-    results = run_two_view(args.dataset, matchers, args.window, args.min_overlap, args.max_pairs, args.max_error,
-                           progress=not args.quiet and not args.json, mask_nadir_deg=args.mask_nadir,
-                           solver=args.solver)
-    if args.out:
-        args.out.write_text(json.dumps(results, indent=2))
-    print(json.dumps(results, indent=2) if args.json else format_table(results))
-    return 0

@@ -19,7 +19,6 @@ the pairs accepted, the rate, and what the solver's own tests accepted before th
 
 from __future__ import annotations
 
-import argparse
 import functools
 import hashlib
 import itertools
@@ -31,7 +30,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
 from ..fileio import atomic_path
 from ..geometry.verify import VerifyOptions, failure_kind
 from ..matching.base import Matches
@@ -258,57 +256,3 @@ def format_table(summary: dict) -> str:
             lines.append(f"{matcher:<8}synth-overlap: pose within 10 deg {r['right']}/{r['pairs']}, of those accepted "
                          f"{r['right_accepted']}; wrong poses accepted {r['wrong_accepted']}")
     return "\n".join(lines)
-
-
-def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``verify`` to a ``bench`` command's subparsers."""
-    from edm_sfm.cli.common import common_parser
-
-    p = subparsers.add_parser("verify", parents=[common_parser()],
-                              help="false-accept / true-accept rates of two-view verification",
-                              description=__doc__.split("\n\n")[0])
-    p.add_argument("--work", type=Path, required=True, help="folder for cached matches (re-used by later runs)")
-    p.add_argument("--tours", type=Path, nargs="+", default=None, help="`data synth` datasets or scenes (default: 4 "
-                   "small scenes rendered into WORK/scenes)")
-    p.add_argument("--shared", type=Path, default=Path("../shared"),
-                   help="folder with data/{replica360,polyhaven_indoor,sphorb_pairs,stella_vslam_pair} (used when "
-                   "present; default %(default)s)")
-    p.add_argument("--matchers", default="sift,edm", help="comma-separated (default %(default)s)")
-    p.add_argument("--per-scene", type=int, default=12, help="overlapping pairs per scene, and as many pairs across "
-                   "scenes (default %(default)s)")
-    p.add_argument("--sets", default=None, help="comma-separated subset of the sets")
-    p.add_argument("--cached-only", action="store_true", help="only the pairs already matched into WORK (re-score)")
-    p.add_argument("--json", action="store_true", help="print one JSON document (rows and summary)")
-    p.set_defaults(func=main)
-    return p
-
-
-def main(args: argparse.Namespace) -> int:
-    from ..data.generate import scene_dirs
-
-    args.work.mkdir(parents=True, exist_ok=True)
-    if args.tours is not None:
-        missing = [t for t in args.tours if not t.is_dir()]
-        if missing:
-            raise InputError(f"{missing[0]}: no such folder")
-        scenes = [s for t in args.tours for s in scene_dirs(t) if (s / "images").is_dir()]
-    else:
-        scenes = render_default_scenes(args.work)
-    if len(scenes) < 2:
-        raise InputError("bench verify needs at least two scenes")
-    pairs = synth_pairs(scenes, args.per_scene)
-    data = args.shared / "data"
-    if data.is_dir():
-        pairs += shared_pairs(data)
-    if args.sets:
-        wanted = set(args.sets.split(","))
-        pairs = [p for p in pairs if p.set in wanted]
-    rows = run(pairs, [m for m in args.matchers.split(",") if m], args.work, VerifyOptions(),
-               progress=not args.json and not args.quiet, cached_only=args.cached_only)
-    summary = summarize(rows)
-    if args.json:
-        print(json.dumps({"rows": rows, "summary": summary}, default=float))
-    else:
-        print(format_table(summary))
-        print(json.dumps({m: s["reasons"] for m, s in summary.items()}, indent=1))
-    return 0

@@ -13,7 +13,7 @@ import sys
 
 from .. import __version__
 from ..errors import InputError
-from . import data, demo, dense, export, localize, match, reconstruct, train
+from . import bench, data, demo, dense, export, localize, match, reconstruct, train
 
 EPILOG = """examples:
   edm-sfm demo                                  reconstruct the bundled synthetic sample, print accuracy
@@ -33,36 +33,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"edm-sfm {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for command in (reconstruct, match, localize, export, demo, dense, data, train):
+    for command in (reconstruct, match, localize, export, demo, dense, data, train, bench):
         command.register(sub)
-    _add_bench(sub)
     return parser
-
-
-def _add_bench(sub: argparse._SubParsersAction) -> None:
-    from ..bench.dense import register as register_dense
-    from ..bench.edm_stages import register as register_edm_stages
-    from ..bench.features import register as register_features
-    from ..bench.localize import register as register_localize
-    from ..bench.sfm import register as register_sfm
-    from ..bench.sift import register as register_sift
-    from ..bench.tour import register as register_tour
-    from ..bench.two_view import register as register_two_view
-    from ..bench.verify import register as register_verify
-
-    bench = sub.add_parser("bench", help="benchmarks that print numbers: two-view AUC, mappers, dense, whole tours, "
-                           "SIFT against COLMAP's, verification, localisation",
-                           description="Benchmarks on datasets with ground truth; each prints a table (or JSON).")
-    benches = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK", required=True)
-    register_two_view(benches)
-    register_sfm(benches)
-    register_dense(benches)
-    register_tour(benches)
-    register_sift(benches)
-    register_verify(benches)
-    register_localize(benches)
-    register_edm_stages(benches)
-    register_features(benches)
 
 
 def _quiet_colmap(verbose: bool) -> None:
