@@ -182,8 +182,11 @@ def test_layouts_cover_every_kind() -> None:
             assert tilt <= 5.0 + 1e-6
 
 
-def test_render_benchmark_runs() -> None:
+def test_render_benchmark_runs(capsys) -> None:
     from edm_sfm.bench.render import benchmark
+    from edm_sfm.cli import main
 
     result = benchmark(64, 32, frames=2, scenes=1, threads=1)
     assert result["frames"] == 2 and result["fps"] > 0 and result["width"] == 64
+    assert main(["bench", "render", "--size", "64x32", "--frames", "1", "--scenes", "1", "--threads", "1"]) == 0
+    assert "frames/s" in capsys.readouterr().out  # edm-sfm bench render

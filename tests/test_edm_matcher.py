@@ -135,11 +135,21 @@ def test_edm_matcher_needs_weights(tmp_path):
         EdmMatcher(weights=tmp_path / "missing.safetensors")
 
 
-def test_speed_benchmark_reports_pairs_per_second_for_batches():
-    from edm_sfm.matching.edm.benchmark import seconds_per_pair
+def test_speed_benchmark_reports_pairs_per_second_for_batches(capsys):
+    from edm_sfm.bench.edm_speed import seconds_per_pair
+    from edm_sfm.cli import main
+    from edm_sfm.cli.bench_speed import EDM_CONFIGS
+    from edm_sfm.matching.edm import CONFIGS
 
     single = seconds_per_pair(size=(128, 64), threads=1, repeats=1)
     batched = seconds_per_pair(size=(128, 64), threads=1, repeats=1, batch=2)
     assert single["batch"] == 1 and batched["batch"] == 2
     for r in (single, batched):
         assert r["median_s"] > 0 and abs(r["pairs_per_s"] * r["median_s"] - 1.0) < 1e-9
+    assert sorted(EDM_CONFIGS) == sorted(CONFIGS)  # the command's --config choices, named without torch
+    threads = torch.get_num_threads()
+    try:
+        assert main(["bench", "edm-speed", "--size", "128", "64", "--threads", "1", "--repeats", "1"]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    assert "s per pair" in capsys.readouterr().out

@@ -229,7 +229,8 @@ def test_train_strides_freezes_everything_else(tmp_path):
         train(_config(tmp_path / "bad", 1, train_strides=[3]), data, progress=False)
 
 
-def test_export_a_checkpoint_as_weights(tmp_path):
+def test_export_a_checkpoint_as_weights(tmp_path, capsys):
+    from edm_sfm.cli import main
     from edm_sfm.train.export import export_checkpoint
 
     data = [roll_item(32, 0)]
@@ -238,6 +239,11 @@ def test_export_a_checkpoint_as_weights(tmp_path):
     mid, final = load_model(tmp_path / "mid.safetensors"), load_model(tmp_path / "run" / "model.safetensors")
     assert step == 2 and mid.config.size == (W, H) == final.config.size
     assert all(torch.equal(v, final.state_dict()[k]) for k, v in mid.state_dict().items())
+    out = tmp_path / "cli.safetensors"
+    assert main(["export-weights", str(tmp_path / "run" / "checkpoints" / "last.pt"), str(out)]) == 0
+    assert capsys.readouterr().out.strip() == f"step 2 -> {out}" and out.is_file()
+    assert main(["export-weights", str(tmp_path / "missing.pt"), str(out)]) == 2
+    assert "no such checkpoint" in capsys.readouterr().err
 
 
 def test_snapshots_keep_the_weights_of_every_n_steps(tmp_path):

@@ -1,4 +1,4 @@
-"""Render-speed benchmark of the synthetic data engine: ``python -m edm_sfm.bench.render``.
+"""Render-speed benchmark of the synthetic data engine: ``edm-sfm bench render``.
 
 Renders views of generated scenes with the dataset settings (:class:`edm_sfm.data.generate.SynthConfig`:
 2x adaptive supersampling, lighting on a 2x coarser grid, ambient occlusion, shadows) and prints frames/s
@@ -8,7 +8,6 @@ shared machine the wall-clock rate depends on the other load, CPU time much less
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
 
@@ -17,7 +16,6 @@ import numpy as np
 from edm_sfm.data import layouts
 from edm_sfm.data import synthetic as syn
 from edm_sfm.data.generate import SynthConfig
-from edm_sfm.images import parse_size
 
 
 def benchmark(width: int = 640, height: int = 320, frames: int = 20, scenes: int = 4, threads: int | None = None,
@@ -42,22 +40,3 @@ def benchmark(width: int = 640, height: int = 320, frames: int = 20, scenes: int
             "cpu_ms_per_frame": 1000 * cpu_s / count,
             "scene_build_s": built / scenes, "width": width, "height": height,
             "threads": threads or min(8, os.cpu_count() or 1), "load_average": os.getloadavg()[0]}
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--size", default="640x320", help="WxH (default %(default)s)")
-    p.add_argument("--frames", type=int, default=20)
-    p.add_argument("--scenes", type=int, default=4)
-    p.add_argument("--threads", type=int, default=None)
-    args = p.parse_args(argv)
-    width, height = parse_size(args.size)
-    r = benchmark(width, height, args.frames, args.scenes, args.threads)
-    print(f"{r['fps']:.2f} frames/s ({r['ms_per_frame']:.0f} ms/frame) at {width}x{height}, {r['frames']} frames, "
-          f"{r['threads']} threads, {r['cpu_ms_per_frame']:.0f} CPU-ms/frame (all threads), scene build "
-          f"{r['scene_build_s']:.2f} s/scene, load average {r['load_average']:.1f}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

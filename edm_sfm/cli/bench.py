@@ -2,7 +2,8 @@
 
 The benchmarks themselves are :mod:`edm_sfm.bench`'s modules; their first docstring paragraph is the command's
 description. This module holds the ``bench`` group and the pipeline benchmarks (two-view, mappers, dense, whole
-tours, SIFT, verification, localisation); :mod:`.bench_models` those of the networks.
+tours, SIFT, verification, localisation); :mod:`.bench_models` those of the networks, :mod:`.bench_speed`
+the speed benchmarks.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import json
 from pathlib import Path
 
 from ..errors import InputError
-from . import bench_models
+from . import bench_models, bench_speed
 from .common import add_dense_arguments, common_parser, dense_options
 
 
@@ -26,6 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     for add in (_add_two_view, _add_sfm, _add_dense, _add_tour, _add_sift, _add_verify, _add_localize):
         add(benches)
     bench_models.register(benches)
+    bench_speed.register(benches)
 
 
 def _add_two_view(benches: argparse._SubParsersAction) -> None:
