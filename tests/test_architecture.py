@@ -17,18 +17,8 @@ PACKAGE = "edm_sfm"
 CLI = f"{PACKAGE}.cli"
 
 # Known cycles outside the command line, each a strongly connected set of modules, to be broken one by one; an
-# entry here that no longer is a cycle fails the test too, so that the list only shrinks. All three close through
-# an import inside a function.
-KNOWN_CYCLES: list[frozenset[str]] = [
-    # matching/edm/matcher.py load_edm_matcher imports matching.official.OfficialEdmMatcher for a TorchScript
-    # model.pt; official.py subclasses edm.matcher.WarpMatcher
-    frozenset({f"{PACKAGE}.matching.edm.matcher", f"{PACKAGE}.matching.official"}),
-    # matching/__init__.py load_matcher imports union.load_union for "a+b"; union.py imports load_matcher and
-    # matcher_class back from the package
-    frozenset({PACKAGE + ".matching", f"{PACKAGE}.matching.union"}),
-    # data/layouts.py imports empty_home for the empty-home finish; empty_home.py builds on layouts
-    frozenset({f"{PACKAGE}.data.empty_home", f"{PACKAGE}.data.layouts"}),
-]
+# entry here that no longer is a cycle fails the test too, so that the list only shrinks (none left).
+KNOWN_CYCLES: list[frozenset[str]] = []
 
 
 def _module_name(path: Path) -> str:

@@ -16,6 +16,7 @@ from edm_sfm import sphere
 from edm_sfm.data import correspondence as corr
 from edm_sfm.data import generate as gen
 from edm_sfm.data import layouts
+from edm_sfm.data.scenes import generate_scene
 from edm_sfm.data import textures as tx
 from edm_sfm.cli.data import histogram, register
 from edm_sfm.data.dataset import PairDataset
@@ -169,8 +170,8 @@ def test_layouts_cover_every_kind() -> None:
         if kind == "suite":
             assert len(plan.doors) >= 1 and len(set(plan.room_of)) >= 2
     # a suite, and a short corridor where steps along the route alone got stuck (seed 0, scene 27)
-    for g, rng in ((layouts.generate_scene(0, 3, kind="suite"), np.random.default_rng(0)),
-                   (layouts.generate_scene(0, 27), np.random.default_rng([tx.SPLIT_SEED["train"], 0, 27, 1]))):
+    for g, rng in ((generate_scene(0, 3, kind="suite"), np.random.default_rng(0)),
+                   (generate_scene(0, 27), np.random.default_rng([tx.SPLIT_SEED["train"], 0, 27, 1]))):
         poses = layouts.walk(g, 6, rng)
         centres = np.array([-R.T @ t for R, t in poses])
         steps = np.linalg.norm(np.diff(centres, axis=0), axis=1)

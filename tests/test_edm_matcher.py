@@ -10,7 +10,7 @@ from edm_sfm.errors import InputError
 from edm_sfm.matching.base import Matcher
 from edm_sfm.matching.edm import EDM, EdmMatcher, load_edm_matcher, sample_warp
 from edm_sfm.matching.edm.layers import base_grid
-from edm_sfm.matching.official import OfficialEdmMatcher
+from edm_sfm.matching.edm.official import OfficialEdmMatcher
 from edm_sfm.sphere import pixel_to_bearing, wrap_difference
 
 SHIFT = 0.25  # the dummy release's warp: B is A rolled by a quarter turn (x_n + 0.25, written out in the module)

@@ -10,7 +10,8 @@ import cv2
 import numpy as np
 import pytest
 
-from edm_sfm.data import capture, cc0, layouts
+from edm_sfm.data import capture, cc0
+from edm_sfm.data.scenes import generate_scene
 from edm_sfm.data.generate import SynthConfig, render_scene
 from edm_sfm.errors import InputError
 
@@ -73,7 +74,7 @@ def test_floor_photos_do_not_repeat_pixel_for_pixel(name: str) -> None:
 
 
 def test_empty_home_has_plain_walls_real_floors_and_no_furniture() -> None:
-    gen = layouts.generate_scene(3, 0, "test", finish="empty-home")
+    gen = generate_scene(3, 0, "test", finish="empty-home")
     names = [m.name for m in gen.scene.materials]
     assert len(set(gen.plan.room_of)) >= 3
     assert not any(n in names for n in ("wood", "fabric", "books", "print", "wall_pictures", "wall_bricks"))
@@ -85,7 +86,7 @@ def test_empty_home_has_plain_walls_real_floors_and_no_furniture() -> None:
     # over several homes, floors use the shipped photos, doors and windows appear, sun patches are cast
     seen = set()
     for index in range(6):
-        seen |= {m.name for m in layouts.generate_scene(3, index, "test", finish="empty-home").scene.materials}
+        seen |= {m.name for m in generate_scene(3, index, "test", finish="empty-home").scene.materials}
     assert {"floor_carpet_cc0", "floor_tiles_cc0", "door_leaf", "window_exterior"} <= seen
     assert any(n.endswith("_sun") for n in seen)
 

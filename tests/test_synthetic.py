@@ -210,15 +210,15 @@ def test_render_view_normals_tripod_and_corner_darkening(scene: syn.Scene) -> No
 
 def test_textureless_finish_paints_every_wall_and_ceiling() -> None:
     """``finish="textureless"``: plain walls and ceilings, carpet or paint floors; "mixed" stays as it was."""
-    from edm_sfm.data import layouts
+    from edm_sfm.data.scenes import generate_scene
 
     names = lambda gen: [m.name for m in gen.scene.materials]  # noqa: E731
     for index in range(4):
-        plain = names(layouts.generate_scene(5, index, "test", finish="textureless"))
+        plain = names(generate_scene(5, index, "test", finish="textureless"))
         assert not any(n.startswith(("wall_", "ceiling_", "floor_")) and n not in
                        ("wall_paint", "ceiling_paint", "floor_carpet", "floor_paint") for n in plain), plain
-    mixed = [names(layouts.generate_scene(5, index, "test")) for index in range(8)]
+    mixed = [names(generate_scene(5, index, "test")) for index in range(8)]
     assert any(n in ("wall_pictures", "wall_bricks", "wall_plaster", "wall_mural") for m in mixed for n in m)
-    assert names(layouts.generate_scene(5, 3, "test")) == names(layouts.generate_scene(5, 3, "test", finish="mixed"))
+    assert names(generate_scene(5, 3, "test")) == names(generate_scene(5, 3, "test", finish="mixed"))
     with pytest.raises(ValueError, match="finish"):
-        layouts.generate_scene(5, 0, "test", finish="glossy")
+        generate_scene(5, 0, "test", finish="glossy")

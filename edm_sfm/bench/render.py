@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from edm_sfm.data import layouts
+from edm_sfm.data.scenes import generate_scene
 from edm_sfm.data import synthetic as syn
 from edm_sfm.data.generate import SynthConfig
 
@@ -25,7 +26,7 @@ def benchmark(width: int = 640, height: int = 320, frames: int = 20, scenes: int
     per_scene = max(1, frames // scenes)
     for index in range(scenes):
         started = time.perf_counter()
-        gen = layouts.generate_scene(config.seed, index, config.split)
+        gen = generate_scene(config.seed, index, config.split)
         poses = layouts.walk(gen, per_scene + 1, np.random.default_rng(index))
         syn.render_view(gen.scene, *poses[0], 64, 32, 1, threads=threads)  # build the ray-casting structures
         built += time.perf_counter() - started

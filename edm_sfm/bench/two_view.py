@@ -224,7 +224,7 @@ def build_matchers(names: Sequence[str], weights: str | None, official: str | No
         except TypeError as error:  # an option the matcher does not take
             raise InputError(f"--matcher {spec}: {error}") from None
     if official:
-        from ..matching.official import OfficialEdmMatcher
+        from ..matching.edm.official import OfficialEdmMatcher
 
         matchers["edm-official"] = OfficialEdmMatcher(official, device=device)
     return matchers

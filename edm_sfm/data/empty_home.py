@@ -105,7 +105,7 @@ def _along_box(axis: int, line: float, depth: tuple[float, float], along: tuple[
 
 
 def is_exterior(plan: lay.Plan, run: tuple) -> bool:
-    """Whether a wall run of ``_shell`` faces outside (no space one cell beyond the wall) rather than another room."""
+    """Whether a wall run of ``shell`` faces outside (no space one cell beyond the wall) rather than another room."""
     axis, line, s, e, normal_sign, _ = run
     k = int(round(line / lay.CELL))
     far = k if normal_sign < 0 else k - 1  # the solid cell behind the wall face
@@ -228,8 +228,8 @@ def build(b: SceneBuilder, plan: lay.Plan, pool: tx.TexturePool, rng: np.random.
     n_rooms = len(set(plan.room_of))
     pal = palette(b, rng, pool, n_rooms)
     shifts = [tuple(rng.uniform(0, 3, 2)) for _ in plan.heights]
-    runs = lay._shell(b, plan, pal, rng, shifts)
-    lay._door_frames(b, plan, pal)
+    runs = lay.shell(b, plan, pal, rng, shifts)
+    lay.door_frames(b, plan, pal)
     baseboards(b, runs, pal.frame if rng.random() < 0.6 else pal.dark, rng)
     door_rgb = WHITES[int(rng.integers(len(WHITES)))] if rng.random() < 0.75 else (0.45, 0.32, 0.22)
     leaf = b.material("door_leaf", _door_texture(_texels((0.9, 2.1)), door_rgb, rng, int(rng.choice([1, 2, 4]))),
@@ -259,5 +259,5 @@ def build(b: SceneBuilder, plan: lay.Plan, pool: tx.TexturePool, rng: np.random.
             start = float(rng.uniform(s + 0.15, e - 0.15 - width))
             closed_door(b, run, start, width, float(min(height - 0.2, rng.uniform(2.0, 2.1))), pal.frame, leaf, knob)
     blocked = door_leaves(b, plan, leaf, rng)
-    lay._lamps(b, plan, pal, rng)
+    lay.lamps(b, plan, pal, rng)
     return blocked

@@ -31,6 +31,7 @@ import numpy as np
 from edm_sfm.data import capture
 from edm_sfm.data import correspondence as corr
 from edm_sfm.data import layouts
+from edm_sfm.data.scenes import generate_scene
 from edm_sfm.data import synthetic as syn
 from edm_sfm.data import textures as tx
 from edm_sfm.errors import InputError
@@ -107,7 +108,7 @@ def render_scene(out_dir: Path, index: int, config: SynthConfig, threads: int | 
     (work / "images").mkdir(parents=True)
     (work / "depth").mkdir()
     started = time.perf_counter()
-    gen = layouts.generate_scene(config.seed, index, config.split, finish=config.finish)
+    gen = generate_scene(config.seed, index, config.split, finish=config.finish)
     rng = np.random.default_rng([tx.SPLIT_SEED[config.split], config.seed, index, 1])
     home = config.finish == "empty-home"
     if home:  # a tripod-mounted capture: 0.8-4.5 m steps, 1.45-1.6 m high, one camera rig for the tour

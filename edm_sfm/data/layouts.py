@@ -254,7 +254,7 @@ def _palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_
                    furniture=furniture, window=window)
 
 
-def _shell(b: SceneBuilder, plan: Plan, pal: Palette, rng: np.random.Generator,
+def shell(b: SceneBuilder, plan: Plan, pal: Palette, rng: np.random.Generator,
            shifts: list[tuple[float, float]] | None = None) -> list[tuple]:
     """Floors, ceilings and walls of a plan (``shifts``: per space, the texture offset of its surfaces; default
     random). Returns the wall runs that meet the floor, (axis, line, start, end, normal sign, label): windows
@@ -299,7 +299,7 @@ def _shell(b: SceneBuilder, plan: Plan, pal: Palette, rng: np.random.Generator,
     return exterior
 
 
-def _door_frames(b: SceneBuilder, plan: Plan, pal: Palette, width: float = 0.06, proud: float = 0.02) -> None:
+def door_frames(b: SceneBuilder, plan: Plan, pal: Palette, width: float = 0.06, proud: float = 0.02) -> None:
     """A frame (two jambs and a head, ``width`` wide, ``proud`` metres out of the wall) on both faces of every
     doorway."""
     for label in plan.doors:
@@ -343,7 +343,7 @@ def _windows(b: SceneBuilder, exterior: list[tuple], pal: Palette, rng: np.rando
         b.light(pos, intensity=tuple(tx.jitter_colour((0.35, 0.38, 0.42), rng, 0.1)), falloff_m=2.0)
 
 
-def _free_mask(plan: Plan, blocked: np.ndarray, clearance: float) -> np.ndarray:
+def free_mask(plan: Plan, blocked: np.ndarray, clearance: float) -> np.ndarray:
     from scipy.ndimage import distance_transform_edt
 
     walkable = (plan.labels != SOLID) & ~blocked
@@ -411,7 +411,7 @@ def _furniture(b: SceneBuilder, kind: str, footprint: tuple, pal: Palette, rng: 
         b.add(box((x0, -rng.uniform(0.3, 0.7), z0), (x1, 0.0, z1), material, rng=rng))
 
 
-def _lamps(b: SceneBuilder, plan: Plan, pal: Palette, rng: np.random.Generator) -> None:
+def lamps(b: SceneBuilder, plan: Plan, pal: Palette, rng: np.random.Generator) -> None:
     """1-3 emissive ceiling panels per room, each with a point light below it."""
     for room in sorted(set(plan.room_of)):
         ii, jj = np.nonzero(plan.labels == room)
@@ -435,34 +435,18 @@ class GeneratedScene:
     seed: tuple
 
 
-def generate_scene(seed: int, index: int = 0, split: str = "train", kind: str | None = None,
-                   finish: str = "mixed") -> GeneratedScene:
-    """A random furnished indoor scene, deterministic from ``(seed, index, split, finish)``; texture sources and
-    procedural seed streams come from the split's :class:`~edm_sfm.data.textures.TexturePool`. ``finish``
-    "textureless" gives every room plain walls and ceilings (furniture, frames and windows keep their textures);
-    "empty-home" an unfurnished home of 3-5 rooms (:mod:`edm_sfm.data.empty_home`; ``kind`` default "home")."""
-    if finish not in FINISHES:
-        raise ValueError(f"unknown finish {finish!r} (choose from {', '.join(FINISHES)})")
-    pool = tx.TexturePool(split)
-    rng = np.random.default_rng([pool.seed_tag, seed, index])
-    if finish == "empty-home":
-        from edm_sfm.data import empty_home
-
-        plan = make_plan(rng, kind or "home")
-        b = SceneBuilder()
-        blocked = empty_home.build(b, plan, pool, rng)
-        scene = b.build(ambient=float(rng.uniform(0.4, 0.55)))
-        return GeneratedScene(scene, plan, _free_mask(plan, blocked, 0.4), (pool.seed_tag, seed, index))
-    plan = make_plan(rng, kind)
+def furnished_scene(plan: Plan, pool: tx.TexturePool, rng: np.random.Generator, finish: str
+                    ) -> tuple[Scene, np.ndarray]:
+    """A furnished interior on ``plan`` (``finish`` "mixed" or "textureless": every room's walls and ceilings
+    plain, furniture, frames and windows keep their textures) and the plan cells its furniture blocks."""
     b = SceneBuilder()
     pal = _palette(b, rng, pool, len(set(plan.room_of)), finish)
-    exterior = _shell(b, plan, pal, rng)
-    _door_frames(b, plan, pal)
+    exterior = shell(b, plan, pal, rng)
+    door_frames(b, plan, pal)
     _windows(b, exterior, pal, rng, plan.heights)
     blocked = _furnish(b, plan, pal, rng)
-    _lamps(b, plan, pal, rng)
-    scene = b.build(ambient=float(rng.uniform(0.3, 0.45)))
-    return GeneratedScene(scene, plan, _free_mask(plan, blocked, 0.35), (pool.seed_tag, seed, index))
+    lamps(b, plan, pal, rng)
+    return b.build(ambient=float(rng.uniform(0.3, 0.45))), blocked
 
 
 def _route(free: np.ndarray, a: tuple[int, int], b: tuple[int, int]) -> np.ndarray:

@@ -93,16 +93,11 @@ class UnionMatcher:
         return self.match_features(self.features(rgb_a), self.features(rgb_b))
 
 
-def load_union(name: str, **options) -> UnionMatcher:
-    """``name`` = "a+b[+c]": each part loaded by ``load_matcher``, each option going to every part whose
-    constructor takes it (an option no part takes is an error)."""
-    from . import load_matcher, matcher_class
-
-    parts = name.split("+")
-    classes = [matcher_class(part) for part in parts]
-    taken = set()
-    for cls in classes:
-        taken |= set(_accepted(cls, options))
-    if unknown := sorted(set(options) - taken):
+def route_options(name: str, classes: list, options: dict) -> list[dict]:
+    """The options of each part of the union ``name`` (``classes``: what loads each part, see
+    ``matching.matcher_class``): every option goes to every part whose constructor takes it; an option that no
+    part takes is an error."""
+    routed = [_accepted(cls, options) for cls in classes]
+    if unknown := sorted(set(options) - {k for part in routed for k in part}):
         raise InputError(f"{name}: no part takes the option(s) {', '.join(unknown)}")
-    return UnionMatcher([load_matcher(part, **_accepted(cls, options)) for part, cls in zip(parts, classes)])
+    return routed

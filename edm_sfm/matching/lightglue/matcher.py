@@ -18,7 +18,7 @@ import torch
 from ...errors import InputError
 from ...sphere import bearing_to_pixel, pixel_to_bearing, rotate_erp, seam_padded
 from ..base import Features, Matches
-from ..edm.matcher import resolve_device
+from ..device import resolve_device
 from .aliked import CONFIGS, Aliked
 from .disk import Disk
 from .glue import LightGlue

@@ -4,7 +4,7 @@ behind the matcher protocol: ``load_matcher("edm", weights="model.pt")``.
 The release takes ImageNet-normalised RGB at 640x320, batch 1, and answers
 ``warp, certainty = model.match(A, B, device=dev, DK_erp=True)`` with warp (H, 2W, 4) and certainty (H, 2W)
 in DKM's symmetric layout (A->B and B->A side by side, see :mod:`edm_sfm.matching.edm.model`) - the layout this package's own network returns, so both share
-the sampling of :class:`~edm_sfm.matching.edm.matcher.WarpMatcher`.
+the sampling of :class:`~edm_sfm.matching.edm.warp.WarpMatcher`.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import torch
 
-from ..errors import InputError
-from .edm.matcher import WarpMatcher
+from ...errors import InputError
+from .warp import WarpMatcher
 
 
 class OfficialEdmMatcher(WarpMatcher):
