@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from edm_sfm.sfm.pipeline import ReconstructOptions, reconstruct
+import edm_sfm
 
 
 def main() -> None:
@@ -25,7 +25,8 @@ def main() -> None:
     parser.add_argument("--mask-nadir", type=float, default=None)
     args = parser.parse_args()
 
-    report = reconstruct(args.images, args.out, ReconstructOptions(mapper=args.mapper, mask_nadir=args.mask_nadir))
+    report = edm_sfm.reconstruct(args.images, args.out,
+                                 edm_sfm.ReconstructOptions(mapper=args.mapper, mask_nadir=args.mask_nadir))
     print(f"registered {report['registered']} of {report['images']} panoramas; seconds per stage {report['timings_s']}")
     if not report["registered"]:
         return

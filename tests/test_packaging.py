@@ -18,3 +18,16 @@ def test_the_wheel_holds_the_shipped_weights_and_textures(tmp_path):
     textures = [p.name for p in (ROOT / "edm_sfm" / "data" / "textures_cc0").iterdir()]
     assert textures and all(f"edm_sfm/data/textures_cc0/{name}" in names for name in textures)
     assert not any(name.startswith("tests/") for name in names)
+    assert "edm_sfm/py.typed" in names  # the public API is typed
+
+
+def test_the_public_api_names_the_whole_jobs_and_their_options():
+    import edm_sfm
+
+    for name in edm_sfm.__all__:
+        assert getattr(edm_sfm, name) is not None, name
+    from edm_sfm.dense.pipeline import DenseOptions, dense_reconstruct
+    from edm_sfm.sfm.pipeline import ReconstructOptions, reconstruct
+
+    assert edm_sfm.reconstruct is reconstruct and edm_sfm.ReconstructOptions is ReconstructOptions
+    assert edm_sfm.dense_reconstruct is dense_reconstruct and edm_sfm.DenseOptions is DenseOptions

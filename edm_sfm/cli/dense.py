@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ..errors import InputError
 from .common import add_dense_arguments, add_weights, common_parser, dense_options, matcher_options
 
 if TYPE_CHECKING:
@@ -33,17 +31,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _cmd_dense(args: argparse.Namespace) -> int:
-    images = args.images_dir
-    if images is None:
-        report_path = args.out / "report.json"
-        images = json.loads(report_path.read_text()).get("images_dir") if report_path.exists() else None
-        if images is None:
-            raise InputError(f"{args.out}: no images folder recorded in report.json; pass --images DIR")
-    run_dense(args.out, Path(images), args, dense_options(args))
+    from ..dense.pipeline import recorded_images
+
+    run_dense(args.out, args.images_dir or recorded_images(args.out), args, dense_options(args))
     return 0
 
 
-def run_dense(out: Path, images: Path, args: argparse.Namespace, options: DenseOptions) -> None:
+def run_dense(out: Path, images: Path | None, args: argparse.Namespace, options: DenseOptions) -> None:
     """The dense stage on ``out`` with the EDM matcher of the command line (also ``reconstruct --dense``)."""
     from ..dense.pipeline import dense_reconstruct
     from ..matching import load_matcher

@@ -10,6 +10,7 @@ depth exists is skipped, so a re-run resumes. Finally all depth maps are streame
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from collections import Counter
@@ -132,13 +133,29 @@ def _write_depth(folder: Path, stem: str, fused: FusedDepth) -> None:
         np.save(tmp, fused.depth)
 
 
+def recorded_images(out: str | Path) -> Path:
+    """The panoramas' folder that ``reconstruct`` recorded in ``out/report.json``."""
+    report = Path(out) / "report.json"
+    images = json.loads(report.read_text()).get("images_dir") if report.is_file() else None
+    if images is None:
+        raise InputError(f"{out}: no images folder recorded in report.json; pass --images DIR")
+    return Path(images)
+
+
 def dense_reconstruct(
-    out: str | Path, images: str | Path, matcher: DenseMatcher, options: DenseOptions | None = None,
-    progress: bool = True,
+    out: str | Path, images: str | Path | None = None, matcher: DenseMatcher | None = None,
+    options: DenseOptions | None = None, progress: bool = True,
 ) -> dict:
-    """Depth maps, point cloud and mesh for the model in ``out/sparse/0``; returns (and writes) a report."""
+    """Depth maps, point cloud and mesh for the model in ``out/sparse/0`` (``edm-sfm dense OUT``); returns (and
+    writes) a report. ``images``: default the folder ``reconstruct`` recorded in ``out/report.json``;
+    ``matcher``: default the shipped EDM in its dense mode."""
     options = options or DenseOptions()
-    out, images = Path(out), Path(images)
+    out = Path(out)
+    images = recorded_images(out) if images is None else Path(images)
+    if matcher is None:
+        from ..matching import load_matcher
+
+        matcher = load_matcher("edm", sample="dense")
     model_dir = out / "sparse" / "0"
     if not (model_dir / "images.bin").exists():
         raise InputError(f"{out}: no model in sparse/0 (run `edm-sfm reconstruct` first)")
