@@ -135,7 +135,7 @@ def test_train_command(tmp_path, monkeypatch, capsys):
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["train", str(tmp_path / "data"), str(tmp_path / "run"), "--steps", "2", "--batch-size",
-                              "2", "--size", "128", "64", "--threads", "1", "--lr-encoder", "1e-4", "-q"])
+                              "2", "--size", "128x64", "--threads", "1", "--lr-encoder", "1e-4", "-q"])
     assert args.func(args) == 0
     assert made["size"] == (128, 64) and made["roll_augment"] is False  # the loop rolls, deterministically
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -157,7 +157,7 @@ def test_train_and_bench_on_a_generated_scene(tmp_path):
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["train", str(tmp_path / "data"), str(tmp_path / "run"), "--steps", "1", "--batch-size",
-                              "1", "--size", "128", "64", "-q"])
+                              "1", "--size", "128", "64", "-q"])  # the older --size W H is still read
     assert args.func(args) == 0
     matcher = load_edm_matcher(tmp_path / "run" / "model.safetensors", device="cpu", threshold=0.0)
     results = run_two_view(tmp_path / "data", {"edm": matcher}, min_overlap=0.0)

@@ -1,4 +1,5 @@
-"""Two-view benchmark on the paper's protocol: relative pose from bearings by the foundation's solver,
+"""Two-view benchmark on the paper's protocol: relative pose from the matched bearings by the
+project's two-view solver (:func:`edm_sfm.geometry.relative_pose`),
 error = max(rotation angle, translation-direction angle folded to [0, 90]), failures 90°, AUC@5/10/20.
 
 ``edm-sfm bench two-view DATASET [--matcher sift edm ...] [--weights W] [--official model.pt] [--json]``.

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ..errors import InputError
 from . import bench_models, bench_speed
-from .common import add_dense_arguments, common_parser, dense_options
+from .common import add_dense_arguments, common_parser, dense_options, describe
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -36,7 +36,7 @@ def _add_two_view(benches: argparse._SubParsersAction) -> None:
 
     p = benches.add_parser("two-view", parents=[common_parser()],
                            help="relative-pose AUC@5/10/20 of matchers on a dataset",
-                           description=two_view.__doc__.split("\n\n")[0])
+                           description=describe(two_view.__doc__))
     p.add_argument("dataset", type=Path, help="a scene folder or a root of scene folders")
     p.add_argument("--matcher", nargs="+", default=["sift"], help="matchers to compare: sift, edm, edm-raw (EDM without "
                    "its photometric match refinement), aliked / disk (ALIKED / DISK + LightGlue); "
@@ -77,7 +77,7 @@ def _add_sfm(benches: argparse._SubParsersAction) -> None:
 
     p = benches.add_parser("sfm", parents=[common_parser()],
                            help="mappers on synthetic ERP databases: registration, pose errors, time",
-                           description=sfm.__doc__.split("\n\n")[0])
+                           description=describe(sfm.__doc__))
     p.add_argument("--layouts", default=",".join(LAYOUTS), help="comma-separated (default %(default)s)")
     p.add_argument("--views", type=_ints, default=[10, 30, 60], help="panoramas per scene (default 10,30,60)")
     p.add_argument("--seeds", type=_ints, default=[0], help="seeds (default 0)")
@@ -136,7 +136,7 @@ def _add_dense(benches: argparse._SubParsersAction) -> None:
 
     p = benches.add_parser("dense", parents=[common_parser()],
                            help="dense cloud accuracy / completeness on the sample or a data-engine scene",
-                           description=dense.__doc__.split("\n\n")[0])
+                           description=describe(dense.__doc__))
     p.add_argument("--work", type=Path, default=Path("edm-sfm-bench-dense"), help="working folder (default %(default)s)")
     p.add_argument("--weights", type=Path, default=None, help="EDM weights (default: the shipped ones)")
     p.add_argument("--matcher", choices=("edm", "oracle"), default="edm",
@@ -171,7 +171,7 @@ def _add_tour(benches: argparse._SubParsersAction) -> None:
 
     p = benches.add_parser("tour", parents=[common_parser()],
                            help="matcher + mapper on rendered walk-throughs: registration and pose errors",
-                           description=tour.__doc__.split("\n\n")[0] + " Make scenes with e.g. `edm-sfm data synth "
+                           description=describe(tour.__doc__) + " Make scenes with e.g. `edm-sfm data synth "
                            "TOURS --scenes 6 --views-per-scene 12 --size 1024x512 --finish textureless --split test`.")
     p.add_argument("dataset", type=Path, help="a dataset folder of `edm-sfm data synth` (or one scene folder)")
     p.add_argument("--work", type=Path, required=True, help="folder for the databases (re-used by later runs)")
@@ -219,7 +219,7 @@ def _add_sift(benches: argparse._SubParsersAction) -> None:
 
     p = benches.add_parser("sift", parents=[common_parser()],
                            help="our SIFT pipeline against COLMAP's own SIFT on the same panoramas",
-                           description=sift.__doc__.split("\n\n")[1].replace("\n", " ") + " Set OMP_NUM_THREADS to "
+                           description=describe(sift.__doc__) + " " + describe(sift.__doc__, 1) + " Set OMP_NUM_THREADS to "
                            "--threads for numpy's share of ours.")
     p.add_argument("images", type=Path, help="a folder of ERP panoramas, or a scene folder (images/, sparse/)")
     p.add_argument("--work", type=Path, required=True,
@@ -275,7 +275,7 @@ def _add_verify(benches: argparse._SubParsersAction) -> None:
 
     p = benches.add_parser("verify", parents=[common_parser()],
                            help="false-accept / true-accept rates of two-view verification",
-                           description=verify.__doc__.split("\n\n")[0])
+                           description=describe(verify.__doc__))
     p.add_argument("--work", type=Path, required=True, help="folder for cached matches (re-used by later runs)")
     p.add_argument("--tours", type=Path, nargs="+", default=None, help="`data synth` datasets or scenes (default: 4 "
                    "small scenes rendered into WORK/scenes)")
@@ -328,7 +328,7 @@ def _add_localize(benches: argparse._SubParsersAction) -> None:
     from ..bench import localize
 
     p = benches.add_parser("localize", parents=[common_parser()], help="leave-one-out localisation against maps",
-                           description=localize.__doc__.split("\n\n")[0])
+                           description=describe(localize.__doc__))
     p.add_argument("dataset", type=Path, help="a dataset folder of `edm-sfm data synth` (or one scene folder)")
     p.add_argument("--work", type=Path, required=True, help="folder for the maps")
     p.add_argument("--matcher", default="sift", help="matcher of the maps (default %(default)s)")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import common_parser
+from .common import add_size, common_parser, describe, size_option
 
 EDM_CONFIGS = ("paper", "small")  # the names of edm_sfm.matching.edm.model.CONFIGS, here so that --help needs no torch
 
@@ -20,12 +20,11 @@ def _add_edm_speed(benches: argparse._SubParsersAction) -> None:
 
     p = benches.add_parser("edm-speed", parents=[common_parser()],
                            help="seconds per pair of the EDM matcher (pairs per second with --batch)",
-                           description=edm_speed.__doc__.split("\n\n")[0])
+                           description=describe(edm_speed.__doc__))
     p.add_argument("--config", default="small", choices=EDM_CONFIGS,
                    help="network without --weights, randomly initialised (default %(default)s)")
     p.add_argument("--weights", default=None, help="EDM weights to time instead (safetensors)")
-    p.add_argument("--size", type=int, nargs=2, default=(640, 320), metavar=("W", "H"),
-                   help="resolution the network runs at (default 640 320)")
+    add_size(p, "640x320", "resolution the network runs at")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default %(default)s)")
     p.add_argument("--repeats", type=int, default=5, help="timed runs after one warm-up (default %(default)s)")
     p.add_argument("--device", default="cpu", help="torch device (default %(default)s)")
@@ -37,7 +36,7 @@ def _add_edm_speed(benches: argparse._SubParsersAction) -> None:
 def _cmd_edm_speed(args: argparse.Namespace) -> int:
     from ..bench.edm_speed import seconds_per_pair
 
-    r = seconds_per_pair(args.config, args.weights, tuple(args.size), args.threads, args.repeats, args.device,
+    r = seconds_per_pair(args.config, args.weights, size_option(args.size), args.threads, args.repeats, args.device,
                          args.batch, args.refine)
     print(f"EDM {r['config']} ({r['parameters'] / 1e6:.2f} M parameters), network at {r['size'][0]}x{r['size'][1]}, "
           f"refine {r['refine']} px, "
@@ -51,8 +50,8 @@ def _add_render(benches: argparse._SubParsersAction) -> None:
 
     p = benches.add_parser("render", parents=[common_parser()],
                            help="frames per second of the synthetic data engine's renderer",
-                           description=render.__doc__.split("\n\n")[0])
-    p.add_argument("--size", default="640x320", help="WxH (default %(default)s)")
+                           description=describe(render.__doc__))
+    add_size(p, "640x320", "rendered panorama size")
     p.add_argument("--frames", type=int, default=20, help="views rendered (default %(default)s)")
     p.add_argument("--scenes", type=int, default=4, help="generated scenes they are spread over (default %(default)s)")
     p.add_argument("--threads", type=int, default=None, help="render threads (default: the CPU count, at most 8)")
@@ -61,9 +60,8 @@ def _add_render(benches: argparse._SubParsersAction) -> None:
 
 def _cmd_render(args: argparse.Namespace) -> int:
     from ..bench.render import benchmark
-    from ..images import parse_size
 
-    width, height = parse_size(args.size)
+    width, height = size_option(args.size)
     r = benchmark(width, height, args.frames, args.scenes, args.threads)
     print(f"{r['fps']:.2f} frames/s ({r['ms_per_frame']:.0f} ms/frame) at {width}x{height}, {r['frames']} frames, "
           f"{r['threads']} threads, {r['cpu_ms_per_frame']:.0f} CPU-ms/frame (all threads), scene build "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -10,6 +11,31 @@ from ..errors import InputError
 
 if TYPE_CHECKING:
     from ..dense.pipeline import DenseOptions
+
+
+def describe(doc: str | None, paragraph: int = 0) -> str:
+    """A module docstring's paragraph as plain help text: one line, ``code`` as `code`, Sphinx roles
+    (:func:`~a.b.name`) as the bare name, and no leading "``edm-sfm ...``:" (the command's own name)."""
+    text = " ".join((doc or "").split("\n\n")[paragraph].split())
+    text = re.sub(r":\w+:`~?([\w.]+)`", lambda m: m.group(1).rsplit(".", 1)[-1] if "~" in m.group(0) else m.group(1),
+                  text)
+    text = re.sub(r"^``edm-sfm [^`]*``:\s*", "", text)
+    text = text.replace("``", "`")
+    return text[:1].upper() + text[1:]
+
+
+def add_size(p: argparse.ArgumentParser, default: str, help: str) -> None:
+    """``--size WxH`` as every command writes sizes (the older ``--size W H`` is still read)."""
+    p.add_argument("--size", nargs="+", default=[default], metavar="WxH", help=f"{help} (default {default})")
+
+
+def size_option(values: list[str], multiple: int = 1) -> tuple[int, int]:
+    """The (width, height) of an :func:`add_size` option."""
+    from ..images import parse_size
+
+    if len(values) > 2:
+        raise InputError(f"--size {' '.join(values)}: give WxH, e.g. 640x320")
+    return parse_size("x".join(values), multiple)
 
 
 def common_parser() -> argparse.ArgumentParser:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .common import common_parser
+from .common import add_size, common_parser, size_option
 
 HISTOGRAM_BINS = np.linspace(0.0, 1.0, 11)
 
@@ -32,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("out", type=Path, help="output dataset folder")
     p.add_argument("--scenes", type=int, default=200, help="number of scenes (default %(default)s)")
     p.add_argument("--views-per-scene", type=int, default=5, help="panoramas per scene (default %(default)s)")
-    p.add_argument("--size", default="640x320", help="WxH of the panoramas (default %(default)s)")
+    add_size(p, "640x320", "size of the panoramas")
     p.add_argument("--seed", type=int, default=0, help="base seed (default %(default)s)")
     p.add_argument("--split", choices=("train", "test"), default="train",
                    help="texture split: disjoint photos and procedural seed streams (default %(default)s)")
@@ -134,9 +134,8 @@ def _format_histogram(overlaps: list[float]) -> str:
 
 def _cmd_synth(args: argparse.Namespace) -> int:
     from ..data.generate import SynthConfig, synthesize
-    from ..images import parse_size
 
-    width, height = parse_size(args.size)
+    width, height = size_option(args.size)
     if args.scenes < 1 or args.views_per_scene < 2:
         raise InputError("--scenes must be >= 1 and --views-per-scene >= 2")
     config = SynthConfig(views=args.views_per_scene, width=width, height=height, seed=args.seed, split=args.split,

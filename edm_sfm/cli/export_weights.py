@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..errors import InputError
-from .common import common_parser
+from .common import common_parser, describe
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -15,7 +15,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     p = subparsers.add_parser("export-weights", parents=[common_parser()],
                               help="a training checkpoint's model as a safetensors file (a run's model mid-way)",
-                              description=export.__doc__.split("\n\n")[0])
+                              description=describe(export.__doc__))
     p.add_argument("checkpoint", type=Path, help="a checkpoint of `edm-sfm train`, e.g. RUN/checkpoints/last.pt")
     p.add_argument("out", type=Path, help="the .safetensors file to write (for --weights)")
     p.set_defaults(func=_cmd_export_weights)

@@ -7,10 +7,10 @@ import json
 from pathlib import Path
 
 from ..train.config import TrainConfig
-from .common import common_parser
+from .common import add_size, common_parser, size_option
 
 EPILOG = """examples:
-  edm-sfm train data/synthetic runs/small --steps 20000 --size 320 160 --init xfeat --lr-encoder 1e-4
+  edm-sfm train data/synthetic runs/small --steps 20000 --size 320x160 --init xfeat --lr-encoder 1e-4
   edm-sfm train data/matterport runs/paper --model paper --device cuda --amp bf16 --steps 300000
   edm-sfm train data/synthetic runs/small --resume          continue from runs/small/checkpoints/last.pt
   edm-sfm train data/synthetic runs/v1 --init runs/small/model.safetensors --min-stride 4
@@ -39,8 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--model", choices=("small", "paper"), default=d.model)
     p.add_argument("--steps", type=int, default=d.steps)
     p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--size", type=int, nargs=2, default=(640, 320), metavar=("W", "H"),
-                   help="training resolution, multiples of 32 (default 640 320)")
+    add_size(p, "640x320", "training resolution, both sides multiples of 32")
     p.add_argument("--lr", type=float, default=d.lr, help="decoders and refiners (default %(default)s)")
     p.add_argument("--lr-encoder", type=float, default=d.lr_encoder, help="encoder (default %(default)s)")
     p.add_argument("--weight-decay", type=float, default=d.weight_decay)
@@ -94,8 +93,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    if args.size[0] % 32 or args.size[1] % 32:
-        raise InputError(f"--size {args.size[0]} {args.size[1]}: both must be multiples of 32")
+    args.size = size_option(args.size, 32)
     try:
         from ..data.dataset import MixedPairs, PairDataset
     except ImportError as error:
