@@ -311,6 +311,7 @@ def localize_one(lmap: Map, matching: _Matching, query: ImageInfo, options: Loca
                for edge, (_, name, _, _) in zip(edges, verified)):
         return _failed(query.name, "the 2D-3D pose contradicts every verified pair (an ambiguous place)", **extra,
                        seconds=round(time.perf_counter() - start, 3))
+    seconds_pose = time.perf_counter() - start - seconds_matching
     rays = sphere.pixel_to_bearing(pixels, query.width, query.height)
     max_error_deg = resection.max_error_px * 360.0 / query.width
     inliers = np.degrees(sphere.angle_between(points @ found[0].T + found[1], rays)) < max_error_deg
@@ -333,6 +334,8 @@ def localize_one(lmap: Map, matching: _Matching, query: ImageInfo, options: Loca
             "sigma_rotation_deg": float(np.degrees(rms_radius(covariance[:3, :3]))),
             "sigma_position_map": rms_radius(inherited[3:, 3:]),
             "seconds": round(time.perf_counter() - start, 3), "seconds_matching": round(seconds_matching, 3),
+            "seconds_stages": {"matching": round(seconds_matching, 3), "pose": round(seconds_pose, 3),
+                               "uncertainty": round(time.perf_counter() - start - seconds_matching - seconds_pose, 3)},
             "_registration": registration}
 
 
