@@ -42,7 +42,9 @@ POSE_GRAPH_LOSSES = ("huber", "gnc")  # of the gtsam mapper (edm_sfm.sfm.transla
 class ReconstructOptions:
     """Everything ``reconstruct`` can be told; the CLI flags map one to one."""
 
-    matcher: str = "aliked"  # the best on the empty-home benchmark and on the held-out real tour (README)
+    # ALIKED + LightGlue and SIFT pooled (matching/union.py): the most panoramas placed right on the empty-home
+    # tours, none wrong; ALIKED alone was the best on the held-out real tour's two-view figures (README)
+    matcher: str = "aliked+sift"
     mapper: str = "gtsam"
     # matching width in pixels (None: full resolution). 2048, a Ricoh Theta tour's width, was the most accurate
     # measured; larger panoramas are matched at it so that memory stays bounded (three 8192x4096 panoramas:
