@@ -34,6 +34,7 @@ from tqdm import tqdm
 from .colmap.mapping import write_model, write_points_ply
 from .errors import InputError
 from .fileio import safe_name, write_json
+from .geometry.poses import camera_center
 from .images import read_rgb
 from .sphere import CUBE_FACES, look_rotation, pinhole_intrinsics, pinhole_view
 from .viz import write_rgb
@@ -233,7 +234,7 @@ def _transforms(frames: list[dict], K: np.ndarray, size: int, ply_name: str) -> 
     for frame in frames:
         c2w = np.eye(4)
         c2w[:3, :3] = frame["R"].T @ OPENGL_FROM_OPENCV
-        c2w[:3, 3] = -frame["R"].T @ frame["t"]
+        c2w[:3, 3] = camera_center(frame["R"], frame["t"])
         out.append({"file_path": frame["file_path"], "transform_matrix": c2w.tolist()})
     return {"camera_model": "OPENCV", "fl_x": K[0, 0], "fl_y": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "w": size,
             "h": size, "k1": 0.0, "k2": 0.0, "p1": 0.0, "p2": 0.0, "ply_file_path": ply_name, "frames": out}

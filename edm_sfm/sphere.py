@@ -129,6 +129,18 @@ def unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
 
+def unit_masked(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`unit` for input that may hold unusable rows, with the mask of the rows that are finite with positive
+    length; the others become zero rows. For solvers, which must skip such rows: :func:`unit` passes them on (as
+    NaN rows, or a zero row as a zero row that looks like data) and says nothing."""
+    v = np.asarray(v, dtype=np.float64)
+    norm = np.linalg.norm(v, axis=-1)
+    valid = np.isfinite(norm) & (norm > 1e-12) & np.all(np.isfinite(v), axis=-1)
+    out = np.zeros_like(v)
+    out[valid] = v[valid] / norm[valid, None]
+    return out, valid
+
+
 def angle_between(a: Array, b: Array) -> Array:
     """Angle in radians between bearings (..., 3), stable for small and large angles."""
     cross = _cross(a, b)

@@ -37,7 +37,7 @@ def test_ground_truth_matcher_gives_the_true_warp(tmp_path):
     """The oracle of `bench dense --matcher oracle` recognises the pipeline's images and returns the true
     correspondences: triangulating them with the true poses gives the rendered depth."""
     from edm_sfm.bench.dense import GroundTruthMatcher
-    from edm_sfm.data.correspondence import relative_pose
+    from edm_sfm.geometry.poses import relative_motion
     from edm_sfm.data.synthetic import make_sample
     from edm_sfm.dense.triangulate import depth_from_warp
     from edm_sfm.images import read_rgb
@@ -48,7 +48,7 @@ def test_ground_truth_matcher_gives_the_true_warp(tmp_path):
     load = lambda n: read_rgb(sample["out_dir"] / "images" / n, 128)  # noqa: E731
     flow, certainty = oracle.dense(load(a), load(b))
     assert flow.shape == (64, 128, 2) and certainty.mean() > 0.3
-    rotation, translation = relative_pose(sample["poses"][a], sample["poses"][b])
+    rotation, translation = relative_motion(sample["poses"][a], sample["poses"][b])
     estimate = depth_from_warp(flow, certainty, rotation, translation, 0.5, 1.0, 1.0)
     truth = oracle.depth[a]
     known = estimate.depth > 0

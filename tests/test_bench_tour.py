@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from edm_sfm import sphere
-from edm_sfm.evaluation import accurate_poses, align_sim3_robust, apply_sim3, evaluate_poses
+from edm_sfm.evaluation import accurate_poses, evaluate_poses
+from edm_sfm.geometry.similarity import align_sim3_robust, apply_sim3
 
 
 def _poses(centres: np.ndarray, rng: np.random.Generator) -> dict:

@@ -21,7 +21,8 @@ from edm_sfm.colmap import (
     write_ply,
     write_points_ply,
 )
-from edm_sfm.evaluation import align_sim3, apply_sim3, position_errors
+from edm_sfm.evaluation import position_errors
+from edm_sfm.geometry.similarity import align_sim3, apply_sim3
 
 W, H = 1024, 512
 

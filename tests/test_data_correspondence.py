@@ -12,6 +12,7 @@ from edm_sfm import sphere
 from edm_sfm.data import correspondence as corr
 from edm_sfm.data import synthetic as syn
 from edm_sfm.data import textures as tx
+from edm_sfm.geometry.poses import as_rt, camera_center, pose_from_center, relative_motion
 
 W, H = 256, 128
 
@@ -120,19 +121,22 @@ def test_overlap_falls_as_the_baseline_grows(scene) -> None:
     assert corr.overlap(d0, depth(other), start, other, reduce="mean") >= values[-1]
 
 
-def test_pose_forms_and_relative_pose() -> None:
+def test_pose_forms_and_relative_motion() -> None:
     R, t = pose_at(1.0, 2.0, 0.7)
     m34 = np.c_[R, t]
     m44 = np.vstack([m34, [0, 0, 0, 1]])
     for form in ((R, t), m34, m44):
-        Rf, tf = corr.as_rt(form)
+        Rf, tf = as_rt(form)
         np.testing.assert_allclose(Rf, R) and np.testing.assert_allclose(tf, t)
     with pytest.raises(ValueError):
-        corr.as_rt(np.eye(3))
+        as_rt(np.eye(3))
     pa, pb = pose_at(0, 0, 0.1), pose_at(1, 0.5, 2.0)
-    R_ba, t_ba = corr.relative_pose(pa, pb)
+    R_ba, t_ba = relative_motion(pa, pb)
     X = np.array([0.3, -1.0, 2.0])
     np.testing.assert_allclose(R_ba @ (pa[0] @ X + pa[1]) + t_ba, pb[0] @ X + pb[1], atol=1e-12)
+    centre = camera_center(*pa)
+    np.testing.assert_allclose(pa[0] @ centre + pa[1], 0.0, atol=1e-12)
+    np.testing.assert_allclose(pose_from_center(pa[0], centre)[1], pa[1], atol=1e-12)
 
 
 def test_no_depth_gives_no_certainty() -> None:

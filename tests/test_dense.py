@@ -10,15 +10,15 @@ import pytest
 from edm_sfm import sphere
 from edm_sfm.data.synthetic import make_sample, render_erp, sample_scene, sample_trajectory
 from edm_sfm.dense import depth_from_warp, fuse_depths
-from edm_sfm.data.correspondence import relative_pose as relative
 from edm_sfm.dense.pipeline import DenseOptions, dense_reconstruct
+from edm_sfm.geometry.poses import relative_motion
 
 W, H = 256, 128
 
 
 def exact_warp(depth_a, depth_b, pose_a, pose_b, tolerance=0.05):
     """Lift A's pixels with their depth, project into B; certain where B sees the same surface."""
-    rotation, translation = relative(pose_a, pose_b)
+    rotation, translation = relative_motion(pose_a, pose_b)
     points_b = (sphere.bearing_grid(W, H) * depth_a[..., None]) @ rotation.T + translation
     flow = sphere.bearing_to_grid(points_b)
     uv = sphere.grid_to_pixel(flow, W, H)
@@ -46,7 +46,7 @@ def views(renders):
 def test_exact_warp_gives_back_the_depth(views):
     _, poses, depths = views
     flow, certainty = exact_warp(depths[0], depths[1], poses[0], poses[1])
-    estimate = depth_from_warp(flow, certainty, *relative(poses[0], poses[1]))
+    estimate = depth_from_warp(flow, certainty, *relative_motion(poses[0], poses[1]))
     valid = estimate.valid
     assert valid.mean() > 0.4 and (certainty[valid] > 0).all()
     np.testing.assert_allclose(estimate.depth[valid], depths[0][valid], rtol=1e-4)
@@ -57,7 +57,7 @@ def test_noisy_warp_is_filtered_and_close(views):
     _, poses, depths = views
     flow, certainty = exact_warp(depths[0], depths[1], poses[0], poses[1])
     noisy = flow + np.random.default_rng(0).normal(0, 0.3 * 2 / W, flow.shape)  # 0.3 px
-    estimate = depth_from_warp(noisy, certainty, *relative(poses[0], poses[1]))
+    estimate = depth_from_warp(noisy, certainty, *relative_motion(poses[0], poses[1]))
     relative_error = np.abs(estimate.depth - depths[0])[estimate.valid] / depths[0][estimate.valid]
     assert estimate.valid.mean() > 0.3 and np.median(relative_error) < 0.02
 
@@ -77,7 +77,7 @@ def test_epipolar_refinement_recovers_matches_slid_along_the_arc(renders, scale)
     (rgb_a, depth_a), (rgb_b, depth_b) = rendered[0], rendered[1]
     truth, certain = exact_warp(depth_a, depth_b, poses[0], poses[1])
     slid, _ = exact_warp(depth_a * scale, depth_b, poses[0], poses[1], tolerance=1.0)
-    rotation, translation = relative(poses[0], poses[1])
+    rotation, translation = relative_motion(poses[0], poses[1])
     result = refine_along_epipolar(slid, rgb_a, rgb_b, rotation, translation, radius=8)
     ok = certain > 0
     before, after = _angle_deg(slid, truth)[ok], _angle_deg(result.flow, truth)[ok]
@@ -105,7 +105,7 @@ def test_fusion_keeps_what_pairs_agree_on(views):
     estimates = []
     for k in (1, 2, 3):
         flow, certainty = exact_warp(depths[0], depths[k], poses[0], poses[k])
-        estimates.append(depth_from_warp(flow, certainty, *relative(poses[0], poses[k])))
+        estimates.append(depth_from_warp(flow, certainty, *relative_motion(poses[0], poses[k])))
     wrong = estimates[2]
     wrong.depth[wrong.valid] *= 1.3  # one pair is badly off everywhere
     fused = fuse_depths(estimates)

@@ -23,11 +23,7 @@ from edm_sfm.geometry import (
     triangulate_rays,
     triangulation_angle_deg,
 )
-from edm_sfm.sphere import angle_between
-
-
-def unit(v):
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+from edm_sfm.sphere import angle_between, unit
 
 
 def add_noise(b, sigma_deg, rng):

@@ -9,7 +9,8 @@ from edm_sfm.sfm.gtsam_mapper import parse_scale_from
 from edm_sfm.sfm.rotations import average_rotations, chordal_rotations
 from edm_sfm.sfm.tracks import build_tracks
 from edm_sfm.sfm.translations import mfas_outliers, recover_positions, world_directions
-from edm_sfm.sfm.view_graph import Edge, ViewGraph, largest_component, prune_by_cycles, solvable_component
+from edm_sfm.sfm.view_graph import (Edge, ViewGraph, connected_sets, largest_component, largest_set, prune_by_cycles,
+                                    reachable, solvable_component)
 
 
 def _random_poses(n, rng):
@@ -109,6 +110,14 @@ def test_largest_component():
     for e in [(0, 1), (1, 2), (5, 6)]:
         graph.edges[e] = Edge(*e, np.eye(3), np.array([1.0, 0, 0]), np.zeros((0, 2), np.uint32))
     assert largest_component(graph) == {0, 1, 2}
+
+
+def test_connected_sets_largest_first_then_by_smallest_node():
+    adj = {(9, 9): {(7, 7)}, (7, 7): {(9, 9)}, (1, 2): {(3, 4)}, (3, 4): {(1, 2)}, (0, 5): set(),
+           (2, 8): {(4, 4), (6, 6)}, (4, 4): {(2, 8)}, (6, 6): {(2, 8)}}
+    assert connected_sets(adj) == [{(2, 8), (4, 4), (6, 6)}, {(1, 2), (3, 4)}, {(7, 7), (9, 9)}, {(0, 5)}]
+    assert largest_set(adj) == {(2, 8), (4, 4), (6, 6)} and reachable(adj, (9, 9)) == {(7, 7), (9, 9)}
+    assert connected_sets({}) == [] and largest_set({}) == set() and reachable({}, 3) == {3}
 
 
 def test_tracks_union_find_splits_conflicts():

@@ -6,7 +6,8 @@ import pytest
 
 from edm_sfm.bench import sfm as bench
 from edm_sfm.colmap import write_model
-from edm_sfm.evaluation import camera_center, evaluate_poses
+from edm_sfm.evaluation import evaluate_poses
+from edm_sfm.geometry.poses import camera_center
 from edm_sfm.sfm.gtsam_mapper import GtsamMapperOptions, mean_angular_error_deg, run_gtsam_mapper
 
 SPEC = bench.SceneSpec(layout="hall", num_views=12, seed=1, width=1024, num_points=2500, wrong_pairs=3,

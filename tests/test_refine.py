@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from edm_sfm import sphere
-from edm_sfm.data.correspondence import relative_pose
+from edm_sfm.geometry.poses import relative_motion
 from edm_sfm.data.synthetic import render_erp, sample_scene, sample_trajectory
 from edm_sfm.matching.refine import refine_warp
 
@@ -17,7 +17,7 @@ def pair():
     scene = sample_scene(0)
     poses = sample_trajectory(0, 10)[:2]
     (rgb_a, depth_a), (rgb_b, depth_b) = (render_erp(scene, r, t, W, H, supersample=1) for r, t in poses)
-    rotation, translation = relative_pose(poses[0], poses[1])
+    rotation, translation = relative_motion(poses[0], poses[1])
     in_b = (sphere.bearing_grid(W, H) * depth_a[..., None]) @ rotation.T + translation
     pixels = sphere.bearing_to_pixel(in_b, W, H)
     seen = depth_b[np.clip(pixels[..., 1].astype(int), 0, H - 1), np.clip(pixels[..., 0].astype(int), 0, W - 1)]

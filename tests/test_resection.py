@@ -5,7 +5,7 @@ import math
 import numpy as np
 
 from edm_sfm.bench.sfm import SceneSpec, make_database
-from edm_sfm.evaluation import camera_center
+from edm_sfm.geometry.poses import camera_center
 from edm_sfm.sfm.resection import centre_from_rays, resect_missing
 from edm_sfm.sfm.tracks import build_tracks, filter_tracks, triangulate
 from edm_sfm.sfm.view_graph import keep_nodes, load_view_graph

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from edm_sfm.bench.sfm import SceneSpec, make_database
-from edm_sfm.evaluation import camera_center, position_errors
+from edm_sfm.evaluation import position_errors
+from edm_sfm.geometry.poses import camera_center
 from edm_sfm.sfm import scales
 from edm_sfm.sfm.tracks import build_tracks
 from edm_sfm.sfm.view_graph import load_view_graph

@@ -11,6 +11,7 @@ import pytest
 
 from edm_sfm import sphere
 from edm_sfm.data import synthetic as syn
+from edm_sfm.geometry.poses import camera_center
 
 W, H = 384, 192  # small renders keep the suite fast
 
@@ -77,7 +78,7 @@ def test_depth_is_distance_along_the_ray(scene: syn.Scene) -> None:
 def test_upright(scene: syn.Scene) -> None:
     R, t = syn.sample_trajectory(0, 1)[0]
     _, depth = syn.render_erp(scene, R, t, W, H, supersample=1)
-    camera_height = -syn.camera_centre(R, t)[1]
+    camera_height = -camera_center(R, t)[1]
     bottom, top = depth[-1].mean(), depth[0].mean()  # rows next to the poles
     assert abs(bottom - camera_height) < 0.05  # floor (or the 12 mm rug) below
     assert abs(top - (syn.ROOM_SIZE[2] - camera_height)) < 0.08  # ceiling (or a lamp panel) above
@@ -110,7 +111,7 @@ def test_colours_agree_between_views(scene: syn.Scene) -> None:
 def test_trajectory_is_a_plausible_walk() -> None:
     for seed in (0, 1, 2):
         poses = syn.sample_trajectory(seed, 12)
-        centres = np.array([syn.camera_centre(R, t) for R, t in poses])
+        centres = np.array([camera_center(R, t) for R, t in poses])
         heights = -centres[:, 1]
         assert np.all((heights >= 1.2) & (heights <= 1.7))
         baselines = np.linalg.norm(np.diff(centres, axis=0), axis=1)

@@ -10,14 +10,11 @@ import pytest
 from edm_sfm.geometry import relative_pose, rotation_from_axis_angle
 from edm_sfm.geometry.verify import (VerifyOptions, chance_bound, chance_inliers, failure_kind, rejecting_chance,
                                     required_lift, sphere_coverage, verify_matches, verify_pose)
+from edm_sfm.sphere import unit
 
 POLYHAVEN = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "polyhaven_indoor"
 if not POLYHAVEN.is_dir():
     POLYHAVEN = Path("/work/shared/data/polyhaven_indoor")
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
 def _room_pair(n: int, outliers: float, rng: np.random.Generator, cap_deg: float | None = None):
@@ -32,12 +29,12 @@ def _room_pair(n: int, outliers: float, rng: np.random.Generator, cap_deg: float
         half = np.tan(np.radians(cap_deg)) / np.sqrt(2)
         points = np.stack([rng.uniform(-half, half, len(z)) * z, rng.uniform(-half, half, len(z)) * z, z], axis=1)
     points = points[:n]
-    ba = _unit(points)
-    bb = _unit(points @ R.T + t)
+    ba = unit(points)
+    bb = unit(points @ R.T + t)
     noise = np.radians(0.05)
-    ba, bb = _unit(ba + rng.normal(0, noise, ba.shape)), _unit(bb + rng.normal(0, noise, bb.shape))
+    ba, bb = unit(ba + rng.normal(0, noise, ba.shape)), unit(bb + rng.normal(0, noise, bb.shape))
     bad = rng.random(len(ba)) < outliers
-    bb[bad] = _unit(rng.normal(size=(bad.sum(), 3)))
+    bb[bad] = unit(rng.normal(size=(bad.sum(), 3)))
     return ba, bb
 
 
@@ -50,7 +47,7 @@ def test_sphere_coverage_counts_equal_area_cells():
 
 def test_random_matches_fail_with_a_reason():
     rng = np.random.default_rng(1)
-    ba, bb = _unit(rng.normal(size=(3000, 3))), _unit(rng.normal(size=(3000, 3)))
+    ba, bb = unit(rng.normal(size=(3000, 3))), unit(rng.normal(size=(3000, 3)))
     _, verdict = verify_matches(ba, bb, None, max_error_deg=0.7)
     assert not verdict.accepted and verdict.status == "failed" and verdict.reason.startswith("failed: ")
 
@@ -87,8 +84,8 @@ def test_unsure_inliers_fail_where_scores_are_match_probabilities():
 
 def test_pure_rotation_is_accepted():
     rng = np.random.default_rng(3)
-    ba = _unit(rng.normal(size=(600, 3)))
-    bb = _unit(ba @ rotation_from_axis_angle([0.3, -1.0, 0.2]).T + rng.normal(0, 1e-3, ba.shape))
+    ba = unit(rng.normal(size=(600, 3)))
+    bb = unit(ba @ rotation_from_axis_angle([0.3, -1.0, 0.2]).T + rng.normal(0, 1e-3, ba.shape))
     _, verdict = verify_matches(ba, bb, None, max_error_deg=0.7)
     assert verdict.accepted and verdict.status == "pure_rotation", verdict.reason
 
@@ -113,7 +110,7 @@ def test_the_null_stops_where_the_verdict_is_known(dense):
         for c in range(0, k + 2):
             assert (k < required_lift(c, options, dense) * max(c, 1)) == (c >= edge), (k, c)
     options, rng, seen = VerifyOptions(min_inliers=3), np.random.default_rng(8), set()
-    random = (_unit(rng.normal(size=(3000, 3))), _unit(rng.normal(size=(3000, 3))))
+    random = (unit(rng.normal(size=(3000, 3))), unit(rng.normal(size=(3000, 3))))
     for (ba, bb), threshold in ((_room_pair(150, 0.6, rng), 0.7), (_room_pair(150, 0.8, rng), 0.7), (random, 10.0)):
         solver = options.dense_solver if dense else options.sparse_solver
         pose = relative_pose(ba, bb, max_error_deg=threshold, min_inliers=1, solver=solver)

@@ -26,7 +26,8 @@ from ..colmap.mapping import points_arrays, registered_poses
 from ..data.correspondence import gt_warp
 from ..data.synthetic import first_surface, make_sample
 from ..errors import InputError
-from ..evaluation import align_sim3, apply_sim3, camera_center
+from ..geometry.poses import camera_center
+from ..geometry.similarity import align_sim3, apply_sim3
 from ..images import read_rgb
 
 COMPLETENESS_RADIUS_M = 0.05

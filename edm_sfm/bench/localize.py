@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from edm_sfm.colmap.mapping import registered_poses
-from edm_sfm.evaluation import align_sim3_robust, camera_center
 from edm_sfm.geometry import rotation_angle_deg
+from edm_sfm.geometry.poses import camera_center
+from edm_sfm.geometry.similarity import align_sim3_robust
 from edm_sfm.images import scan_paths
 from edm_sfm.sfm.localize import localize
 from edm_sfm.sfm.pipeline import ReconstructOptions, reconstruct

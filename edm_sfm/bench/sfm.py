@@ -26,6 +26,7 @@ from edm_sfm.colmap import ErpDatabase, PairGeometry, run_mapper
 from edm_sfm.data.synthetic import Scene, box, first_surface, room, sample_scene, sample_trajectory
 from edm_sfm.evaluation import accurate_poses, evaluate_poses
 from edm_sfm.geometry import relative_pose
+from edm_sfm.geometry.poses import camera_center, pose_from_center
 
 MAPPERS = ("gtsam", "colmap-incremental", "colmap-global")
 LAYOUTS = ("sample", "hall", "two-rooms")
@@ -88,7 +89,7 @@ def _walk(loop: np.ndarray, num_views: int, rng: np.random.Generator) -> list[Po
     for (x, z), h, yaw in zip(xz, heights, yaws):
         tilt, direction = math.radians(rng.uniform(0.0, 3.0)), rng.uniform(0.0, 2 * math.pi)
         R = sphere.look_rotation(float(yaw), tilt * math.cos(direction), tilt * math.sin(direction)).T
-        poses.append((R, -R @ np.array([x, -h, z])))
+        poses.append(pose_from_center(R, np.array([x, -h, z])))
     return poses
 
 
@@ -119,7 +120,7 @@ def surface_points(scene: Scene, count: int, rng: np.random.Generator) -> np.nda
 def visibility(scene: Scene, poses: list[Pose], points: np.ndarray) -> np.ndarray:
     """(V, N) bool: the point is the first surface hit on the ray from the camera centre."""
     raycaster = scene.raycaster()
-    return np.stack([first_surface(raycaster, -R.T @ t, points) for R, t in poses])
+    return np.stack([first_surface(raycaster, camera_center(R, t), points) for R, t in poses])
 
 
 # --- the database --------------------------------------------------------------------------------
@@ -128,8 +129,7 @@ def visibility(scene: Scene, poses: list[Pose], points: np.ndarray) -> np.ndarra
 def _project(R: np.ndarray, t: np.ndarray, points: np.ndarray, width: int, noise: float, model: str,
              rng: np.random.Generator) -> np.ndarray:
     """Noisy ERP pixels of world points; ``model`` "pixel" or "angular" (see :class:`SceneSpec`)."""
-    b = points @ R.T + t
-    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    b = sphere.unit(points @ R.T + t)
     if model == "angular":
         b = b + rng.normal(0, noise * 2 * math.pi / width, b.shape)  # tangent part ~ isotropic on the sphere
         noise = 0.0
@@ -155,7 +155,7 @@ def make_database(path: str | Path, spec: SceneSpec) -> dict:
         lookup = np.full(len(points), -1)
         lookup[ids] = np.arange(len(ids))
         index.append(lookup)
-    centres = np.array([-R.T @ t for R, t in poses])
+    centres = np.array([camera_center(R, t) for R, t in poses])
     counts = {"pairs": 0, "ok": 0, "pure_rotation": 0, "failed": 0, "wrong_pairs": 0}
     pair_matches = {}
     for i in range(len(poses)):

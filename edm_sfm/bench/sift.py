@@ -213,7 +213,7 @@ def make_rotated_copies(source: Path, out: Path, width: int = 1024, seed: int = 
     """A scene of exact ground truth from real panoramas: every image of ``source`` at ``width`` and a copy turned by
     a random 3-D rotation with changed exposure (gain and gamma), written as ``out/images``, ``out/sparse`` (the
     originals 100 m apart, each copy at its original's centre) and ``out/pairs.txt``."""
-    from edm_sfm.data.synthetic import _write_gt_model
+    from edm_sfm.data.pose_files import write_gt_model
     from edm_sfm.sphere import look_rotation, rotate_erp
     from edm_sfm.viz import write_rgb
 
@@ -235,6 +235,6 @@ def make_rotated_copies(source: Path, out: Path, width: int = 1024, seed: int = 
             poses.append((r, -r @ centre))
         pairs.append(f"{stem}.png {stem}_turned.png 1.0000\n")
     height, width = rgb.shape[:2]  # read_rgb never upscales: the images' own size
-    _write_gt_model(out / "sparse", names, poses, width, height, out / ".staging")
+    write_gt_model(out / "sparse", names, poses, width, height)
     (out / "pairs.txt").write_text("".join(pairs))
     return out

@@ -18,29 +18,9 @@ from typing import Any
 import numpy as np
 
 from edm_sfm import sphere
+from edm_sfm.geometry.poses import relative_motion
 
 DEPTH_TOLERANCE = 0.05  # relative depth consistency of the paper
-
-
-def as_rt(pose: Any) -> tuple[np.ndarray, np.ndarray]:
-    """A cam_from_world pose as ``(R (3, 3), t (3,))`` float64 from ``(R, t)``, a 3x4 / 4x4 matrix or a
-    ``pycolmap.Rigid3d``."""
-    if hasattr(pose, "matrix"):
-        pose = pose.matrix()
-    if isinstance(pose, (tuple, list)) and len(pose) == 2:
-        return np.asarray(pose[0], np.float64), np.asarray(pose[1], np.float64).reshape(3)
-    m = np.asarray(pose, np.float64)
-    if m.shape not in ((3, 4), (4, 4)):
-        raise ValueError(f"a pose must be (R, t), 3x4 or 4x4, not shape {m.shape}")
-    return m[:3, :3], m[:3, 3]
-
-
-def relative_pose(cam_a_from_world: Any, cam_b_from_world: Any) -> tuple[np.ndarray, np.ndarray]:
-    """``cam_b_from_cam_a`` as (R, t): X_b = R X_a + t."""
-    Ra, ta = as_rt(cam_a_from_world)
-    Rb, tb = as_rt(cam_b_from_world)
-    R = Rb @ Ra.T
-    return R, tb - R @ ta
 
 
 @functools.lru_cache(maxsize=8)
@@ -66,14 +46,14 @@ def gt_warp(depth_a: np.ndarray, depth_b: np.ndarray, cam_a_from_world: Any, cam
     """Dense ground truth A -> B.
 
     ``depth_a`` (H, W) and ``depth_b`` (H', W') are metres along the ray (0 = no surface); poses are
-    cam_from_world (see :func:`as_rt`). Returns ``flow_a_in_b`` float32 (H, W, 2): the network-grid coordinate
-    in B of every pixel centre of A (where A has no depth: the pixel's own grid coordinate, a finite
-    placeholder), and ``certainty`` bool (H, W) by the depth-consistency rule.
+    cam_from_world (any form of :func:`edm_sfm.geometry.poses.as_rt`). Returns ``flow_a_in_b`` float32
+    (H, W, 2): the network-grid coordinate in B of every pixel centre of A (where A has no depth: the pixel's own
+    grid coordinate, a finite placeholder), and ``certainty`` bool (H, W) by the depth-consistency rule.
     """
     depth_a = np.asarray(depth_a, np.float32)
     depth_b = np.asarray(depth_b, np.float32)
     height, width = depth_a.shape
-    R, t = relative_pose(cam_a_from_world, cam_b_from_world)
+    R, t = relative_motion(cam_a_from_world, cam_b_from_world)
     bearings, own = _grids(width, height)
     points_b = (bearings * depth_a[..., None]) @ R.T.astype(np.float32) + t.astype(np.float32)
     valid_a = depth_a > 0

@@ -17,6 +17,7 @@ from edm_sfm import sphere
 from edm_sfm.data import correspondence as corr
 from edm_sfm.data.generate import read_pairs, scene_dirs, scene_poses
 from edm_sfm.errors import InputError
+from edm_sfm.geometry.poses import relative_motion
 
 
 def _load_image(path: Path, size: tuple[int, int]) -> np.ndarray:
@@ -105,7 +106,7 @@ class PairDataset(torch.utils.data.Dataset):
             image_b, depth_b, pose_b = roll_view(image_b, depth_b, pose_b, shifts[1])
         flow_a, cert_a = corr.gt_warp(depth_a, depth_b, pose_a, pose_b)
         flow_b, cert_b = corr.gt_warp(depth_b, depth_a, pose_b, pose_a)
-        R, t = corr.relative_pose(pose_a, pose_b)
+        R, t = relative_motion(pose_a, pose_b)
 
         def chw(image: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float().div_(255.0)

@@ -31,6 +31,7 @@ import numpy as np
 from edm_sfm.data import capture
 from edm_sfm.data import correspondence as corr
 from edm_sfm.data import layouts
+from edm_sfm.data.pose_files import write_gt_model
 from edm_sfm.data.scenes import generate_scene
 from edm_sfm.data import synthetic as syn
 from edm_sfm.data import textures as tx
@@ -139,9 +140,8 @@ def render_scene(out_dir: Path, index: int, config: SynthConfig, threads: int | 
         depths[name], poses[name] = view["depth"], (R, t)
     render_s = time.perf_counter() - started
     write_pairs(work / "pairs.txt", pair_overlaps(depths, poses))
-    syn._write_gt_model(work / "sparse", names, poses_list, config.width, config.height, work / ".staging")
-    syn._write_ply(work / "scene.ply", gen.scene, work / ".staging")
-    shutil.rmtree(work / ".staging", ignore_errors=True)
+    write_gt_model(work / "sparse", names, poses_list, config.width, config.height)
+    gen.scene.write_ply(work / "scene.ply")
     meta = {"config": asdict(config), "index": index, "kind": gen.plan.kind, "names": names,
             "rooms": len(set(gen.plan.room_of)), "doors": len(gen.plan.doors), "lights": len(gen.scene.lights),
             "triangles": int(len(gen.scene.mesh.triangles)), "world_frame": syn.WORLD_FRAME,

@@ -18,6 +18,7 @@ import numpy as np
 from edm_sfm import sphere
 from edm_sfm.data import textures as tx
 from edm_sfm.data.synthetic import Mesh, Scene, SceneBuilder, box, cylinder, rectangle
+from edm_sfm.geometry.poses import pose_from_center
 
 CELL = 0.1  # metres per plan cell
 SOLID = -1
@@ -529,8 +530,7 @@ def walk(gen: GeneratedScene, num_views: int, rng: np.random.Generator,
         azimuth = rng.uniform(0.0, 2 * math.pi)
         world_from_cam = sphere.look_rotation(float(rng.uniform(-math.pi, math.pi)), tilt * math.cos(azimuth),
                                               tilt * math.sin(azimuth))
-        R = world_from_cam.T
-        poses.append((R, -R @ np.array([x, -h, z])))
+        poses.append(pose_from_center(world_from_cam.T, np.array([x, -h, z])))
     return poses
 
 

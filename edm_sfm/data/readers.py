@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -36,6 +35,7 @@ import numpy as np
 from edm_sfm import sphere
 from edm_sfm.data.generate import pair_overlaps, write_pairs
 from edm_sfm.errors import InputError
+from edm_sfm.geometry.poses import camera_center, pose_from_center
 
 STANFORD_DEPTH_SCALE = 512.0  # units per metre
 STANFORD_MISSING = 65535
@@ -124,9 +124,8 @@ def read_matterport(scan_dir: str | os.PathLike) -> list[View]:
         if not (depth_path.exists() and pose_path.exists()):
             raise InputError(f"{rgb_path}: missing depth/{pano}.png or pose/{pano}.txt")
         world_from_cam = np.loadtxt(pose_path).reshape(4, 4)
-        R = world_from_cam[:3, :3].T
         views.append(View(f"{pano}.png", _read_rgb(rgb_path), _read_u16_depth(depth_path, MATTERPORT_DEPTH_SCALE),
-                          (R, -R @ world_from_cam[:3, 3])))
+                          pose_from_center(world_from_cam[:3, :3].T, world_from_cam[:3, 3])))
     return views
 
 
@@ -190,8 +189,8 @@ def shifted_view(view: View, centre_shift: Sequence[float], yaw: float = 0.0, na
     world = (points_cam - t0) @ R0  # row form of R0.T (X - t0)
     R_new_from_old = sphere.rotation_about_y(yaw)
     R = R_new_from_old @ R0
-    centre = -R0.T @ t0 + R0.T @ np.asarray(centre_shift, np.float64)
-    t = -R @ centre
+    centre = camera_center(R0, t0) + R0.T @ np.asarray(centre_shift, np.float64)
+    _, t = pose_from_center(R, centre)
     cam = world @ R.T + t
     valid = (depth > 0).ravel()
     cam = cam.reshape(-1, 3)[valid]
@@ -226,7 +225,7 @@ def replica_pairs(view: View, shifts: Iterable[Sequence[float]], yaws: Iterable[
 
 def write_scene(out_dir: str | os.PathLike, views: Sequence[View]) -> Path:
     """Write views as one scene folder (images, depth, sparse, pairs.txt); all views must share one size."""
-    from edm_sfm.data import synthetic as syn
+    from edm_sfm.data.pose_files import write_gt_model
 
     out = Path(out_dir)
     sizes = {v.depth.shape for v in views}
@@ -238,9 +237,7 @@ def write_scene(out_dir: str | os.PathLike, views: Sequence[View]) -> Path:
     for v in views:
         cv2.imwrite(str(out / "images" / v.name), cv2.cvtColor(v.rgb, cv2.COLOR_RGB2BGR))
         np.save(out / "depth" / (Path(v.name).stem + ".npy"), v.depth.astype(np.float32))
-    syn._write_gt_model(out / "sparse", [v.name for v in views], [v.pose for v in views], width, height,
-                        out / ".staging")
-    shutil.rmtree(out / ".staging", ignore_errors=True)
+    write_gt_model(out / "sparse", [v.name for v in views], [v.pose for v in views], width, height)
     write_pairs(out / "pairs.txt", pair_overlaps({v.name: v.depth for v in views}, {v.name: v.pose for v in views}))
     return out
 

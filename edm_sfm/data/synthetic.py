@@ -22,7 +22,6 @@ import functools
 import json
 import math
 import os
-import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -34,8 +33,10 @@ import numpy as np
 
 from edm_sfm import sphere
 from edm_sfm.data import textures as tx
+from edm_sfm.data.pose_files import write_gt_model
 from edm_sfm.data.textures import Material
-from edm_sfm.evaluation import camera_center as camera_centre
+from edm_sfm.fileio import atomic_path, write_bytes, write_json
+from edm_sfm.geometry.poses import camera_center, pose_from_center
 
 WORLD_FRAME = "x right, y down (gravity +y), z forward; metres; floor y = 0, ceiling y = -height"
 SCENE_EXTENT = "diagonal of the axis-aligned bounding box of the room, metres"
@@ -76,7 +77,7 @@ class Mesh:
         """Unit triangle normals (T, 3) on the visible side."""
         v = self.vertices[self.triangles]
         n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-        return n / np.linalg.norm(n, axis=1, keepdims=True)
+        return sphere.unit(n)
 
 
 def face_axes(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -258,6 +259,14 @@ class Scene:
         mesh.compute_triangle_normals()
         return mesh
 
+    def write_ply(self, path: str | os.PathLike, staging: str | os.PathLike | None = None) -> None:
+        """:meth:`to_open3d` as a binary PLY, written atomically (see :func:`edm_sfm.fileio.atomic_path`)."""
+        import open3d as o3d
+
+        with atomic_path(path, staging) as tmp:  # open3d picks the format from the suffix, which tmp keeps
+            if not o3d.io.write_triangle_mesh(str(tmp), self.to_open3d(), write_ascii=False):
+                raise RuntimeError(f"could not write {path}")
+
 
 class SceneBuilder:
     """Collects materials and mesh parts: ``m = b.material(...)`` then ``b.add(box(..., m))``."""
@@ -311,7 +320,7 @@ def cast_rays_world(scene: Scene, cam_from_world_R: np.ndarray, cam_from_world_t
     import open3d as o3d
 
     R = np.asarray(cam_from_world_R, np.float64)
-    origin = camera_centre(R, np.asarray(cam_from_world_t, np.float64))
+    origin = camera_center(R, np.asarray(cam_from_world_t, np.float64))
     dirs = (bearings @ R).astype(np.float32)  # row form of R.T @ bearing
     rays = np.concatenate([np.broadcast_to(origin.astype(np.float32), dirs.shape), dirs], axis=-1)
     hits = scene.raycaster().cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays.reshape(-1, 6))))
@@ -734,25 +743,8 @@ def sample_trajectory(seed: int = 0, num_views: int = 10) -> list[tuple[np.ndarr
     for (x, z), h, yaw in zip(xz, heights, yaws):
         tilt, direction = math.radians(rng.uniform(0.0, 3.0)), rng.uniform(0.0, 2 * math.pi)
         world_from_cam = sphere.look_rotation(float(yaw), tilt * math.cos(direction), tilt * math.sin(direction))
-        R = world_from_cam.T
-        poses.append((R, -R @ np.array([x, -h, z])))
+        poses.append(pose_from_center(world_from_cam.T, np.array([x, -h, z])))
     return poses
-
-
-def _temp_path(path: Path, staging: Path) -> Path:
-    """A temporary name in ``staging`` (same file system, outside the image folder) with ``path``'s suffix."""
-    staging.mkdir(parents=True, exist_ok=True)
-    return staging / f"{os.getpid()}_{path.parent.name}_{path.name}"
-
-
-def _atomic_write_bytes(path: Path, data: bytes, staging: Path) -> None:
-    tmp = _temp_path(path, staging)
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
-def _atomic_write_json(path: Path, obj: dict, staging: Path) -> None:
-    _atomic_write_bytes(path, (json.dumps(obj, indent=1) + "\n").encode(), staging)
 
 
 def _encode_jpeg(rgb: np.ndarray, quality: int = 95) -> bytes:
@@ -760,42 +752,6 @@ def _encode_jpeg(rgb: np.ndarray, quality: int = 95) -> bytes:
     if not ok:
         raise RuntimeError("JPEG encoding failed")
     return buf.tobytes()
-
-
-def _encode_npy(array: np.ndarray) -> bytes:
-    import io
-
-    buf = io.BytesIO()
-    np.save(buf, array)
-    return buf.getvalue()
-
-
-def _write_ply(path: Path, scene: Scene, staging: Path) -> None:
-    import open3d as o3d
-
-    tmp = _temp_path(path, staging)  # open3d picks the format from the suffix
-    if not o3d.io.write_triangle_mesh(str(tmp), scene.to_open3d(), write_ascii=False):
-        raise RuntimeError(f"could not write {path}")
-    os.replace(tmp, path)
-
-
-def _write_gt_model(path: Path, names: list[str], poses: list[tuple[np.ndarray, np.ndarray]],
-                    width: int, height: int, staging: Path) -> None:
-    """A COLMAP model (cameras, rigs, frames, images; no points) of the true poses, written via a temp folder."""
-    import pycolmap
-
-    rec = pycolmap.Reconstruction()
-    rec.add_camera_with_trivial_rig(
-        pycolmap.Camera.create_from_model_id(1, pycolmap.CameraModelId.EQUIRECTANGULAR, 0, width, height))
-    for image_id, (name, (R, t)) in enumerate(zip(names, poses), start=1):
-        image = pycolmap.Image(name=name, camera_id=1, image_id=image_id)
-        rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(pycolmap.Rotation3d(R), t))
-    tmp = _temp_path(path, staging)
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    rec.write(str(tmp))
-    shutil.rmtree(path, ignore_errors=True)
-    os.replace(tmp, path)
 
 
 def poses_document(names: list[str], poses: list[tuple[np.ndarray, np.ndarray]], width: int, height: int,
@@ -843,7 +799,7 @@ def make_sample(out_dir: str | os.PathLike, seed: int = 0, num_views: int = 10, 
     previous = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
     reuse = previous.get("settings") == settings
     if not reuse:
-        _atomic_write_json(manifest_path, {"settings": settings, "complete": False}, staging)
+        write_json(manifest_path, {"settings": settings, "complete": False}, indent=1, staging=staging)
 
     names = [f"pano_{i:03d}.jpg" for i in range(num_views)]
     if not reuse:  # drop views of an earlier run with other settings
@@ -866,21 +822,23 @@ def make_sample(out_dir: str | os.PathLike, seed: int = 0, num_views: int = 10, 
         if reuse and image_path.exists() and depth_path.exists():
             continue
         rgb, depth = render_erp(get_scene(), R, t, width, height, supersample)
-        _atomic_write_bytes(depth_path, _encode_npy(depth), staging)
-        _atomic_write_bytes(image_path, _encode_jpeg(rgb), staging)
+        with atomic_path(depth_path, staging) as tmp, open(tmp, "wb") as file:
+            np.save(file, depth)
+        write_bytes(image_path, _encode_jpeg(rgb), staging)
         rendered.append(name)
 
     width_m, depth_m, height_m = ROOM_SIZE
     extent = float(math.sqrt(width_m**2 + depth_m**2 + height_m**2))
     if not (reuse and (out / "poses.json").exists()):
-        _atomic_write_json(out / "poses.json", poses_document(names, poses, width, height, extent, seed), staging)
+        write_json(out / "poses.json", poses_document(names, poses, width, height, extent, seed), indent=1,
+                   staging=staging)
     if not (reuse and (out / "scene.ply").exists()):
-        _write_ply(out / "scene.ply", get_scene(), staging)
+        get_scene().write_ply(out / "scene.ply", staging)
     sparse = out / "sparse_gt" if gt_model else None
     if sparse is not None and not (reuse and (sparse / "images.bin").exists()):
-        _write_gt_model(sparse, names, poses, width, height, staging)
+        write_gt_model(sparse, names, poses, width, height, staging)
     if not (reuse and previous.get("complete")):
-        _atomic_write_json(manifest_path, {"settings": settings, "complete": True, "names": names}, staging)
+        write_json(manifest_path, {"settings": settings, "complete": True, "names": names}, indent=1, staging=staging)
     if staging.exists() and not any(staging.iterdir()):
         staging.rmdir()
     return {"out_dir": out, "names": names, "images": [out / "images" / n for n in names],

@@ -24,9 +24,9 @@ import pycolmap
 from tqdm import tqdm
 
 from ..colmap import registered_poses
-from ..data.correspondence import relative_pose
 from ..errors import InputError
 from ..fileio import atomic_path, safe_name, write_json
+from ..geometry.poses import camera_center, relative_motion
 from ..images import read_rgb
 from ..viz import write_rgb
 from .epipolar import refine_along_epipolar
@@ -111,7 +111,7 @@ def fuse_panorama(
     for other in partners:
         rgb_b = load(other)
         flow, certainty = _resize_warp(*matcher.dense(rgb_a, rgb_b), options.width)
-        rotation, translation = relative_pose(poses[name], poses[other])
+        rotation, translation = relative_motion(poses[name], poses[other])
         if options.epipolar_radius > 0:
             flow = refine_along_epipolar(flow, rgb_a, rgb_b, rotation, translation,
                                          options.epipolar_radius, options.epipolar_window).flow
@@ -191,7 +191,7 @@ def dense_reconstruct(
     if not points:
         raise InputError(f"{out}: no depth maps could be made (too few covisible pairs)")
     xyz, rgb = np.concatenate(points), np.concatenate(colours)
-    centres = np.array([-r.T @ t for r, t in poses.values()])
+    centres = np.array([camera_center(r, t) for r, t in poses.values()])
     voxel = options.voxel_size or float(np.ptp(centres, axis=0).max()) / 300.0
     cloud = clean_cloud(point_cloud(xyz, rgb), voxel, centres)
     write_cloud(out / "dense" / "points.ply", cloud)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import triangulate_midpoint
+from ..geometry.poses import camera_center
 from ..sphere import angle_between, bearing_grid, grid_to_bearing
 
 
@@ -52,7 +53,7 @@ def depth_from_warp(
     ok = np.isfinite(points_a).all(axis=1) & (depth_a > 0) & (depth_b > 0)
     points_a = np.where(ok[:, None], points_a, 1.0)  # placeholders keep the arithmetic finite
     points_b = points_a @ rotation.T + translation
-    centre_b = -rotation.T @ translation
+    centre_b = camera_center(rotation, translation)
     angle = angle_between(points_a, points_a - centre_b)  # the rays' angle at the point
     error = np.maximum(angle_between(points_a, bearings_a), angle_between(points_b, bearings_b))
     keep = (

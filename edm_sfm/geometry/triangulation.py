@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from edm_sfm.geometry.poses import camera_center
 from edm_sfm.sphere import angle_between, unit
 
 _EPS = 1e-12
@@ -26,7 +27,7 @@ def triangulate_midpoint(
     """
     d_a = unit(bearings_a)
     R = np.asarray(rotation, dtype=np.float64)
-    c_b = -R.T @ np.asarray(translation, dtype=np.float64)  # centre of B in A's frame
+    c_b = camera_center(R, np.asarray(translation, dtype=np.float64))  # centre of B in A's frame
     d_b = unit(bearings_b) @ R  # row form of R^T b_b: B's rays in A's frame
     cos_ab = np.einsum("ij,ij->i", d_a, d_b)
     p = -d_a @ c_b  # d_a . (0 - c_b)

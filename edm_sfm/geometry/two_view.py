@@ -22,7 +22,7 @@ import numpy as np
 import pycolmap
 
 from edm_sfm.geometry.triangulation import triangulate_midpoint
-from edm_sfm.sphere import angle_between
+from edm_sfm.sphere import angle_between, unit, unit_masked
 
 _BATCH = 128  # hypotheses per vectorised RANSAC step
 _PREVIEW = 256  # points of the preemptive scoring subset
@@ -71,16 +71,6 @@ def direction_angle_deg(t1: np.ndarray, t2: np.ndarray) -> float:
 def essential_from_pose(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     """``E = [t]x R`` for ``X_b = R X_a + t``."""
     return skew(translation) @ np.asarray(rotation, dtype=np.float64)
-
-
-def _unit_rows(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Normalised rows and the mask of rows that are finite with positive length."""
-    v = np.asarray(v, dtype=np.float64)
-    norm = np.linalg.norm(v, axis=-1)
-    valid = np.isfinite(norm) & (norm > 1e-12) & np.all(np.isfinite(v), axis=-1)
-    out = np.zeros_like(v)
-    out[valid] = v[valid] / norm[valid, None]
-    return out, valid
 
 
 # --- result ----------------------------------------------------------------------------------
@@ -159,8 +149,8 @@ def epipolar_angular_error(E_or_pose, bearings_a: np.ndarray, bearings_b: np.nda
         E = essential_from_pose(*E_or_pose)
     else:
         E = np.asarray(E_or_pose, dtype=np.float64)
-    ba, _ = _unit_rows(bearings_a)
-    bb, _ = _unit_rows(bearings_b)
+    ba, _ = unit_masked(bearings_a)
+    bb, _ = unit_masked(bearings_b)
     return np.arcsin(np.sqrt(np.clip(_epipolar_sin2(E, ba, bb), 0.0, 1.0)))
 
 
@@ -303,7 +293,7 @@ def refine_pose(R0, t0, ba, bb, scale: float, iterations: int = 30):
     def pose(x):
         """Parameters (..., 5) -> rotations (..., 3, 3) and unit translations (..., 3)."""
         t = t0 + x[..., 3:] @ B.T
-        return rotation_from_axis_angle(x[..., :3]) @ R0, t / np.linalg.norm(t, axis=-1, keepdims=True)
+        return rotation_from_axis_angle(x[..., :3]) @ R0, unit(t)
 
     baT, bbT = ba.T, bb.T
 
@@ -382,8 +372,8 @@ def relative_pose(
     """
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver {solver!r} (one of {', '.join(SOLVERS)})")
-    ba_all, va = _unit_rows(np.asarray(bearings_a, dtype=np.float64).reshape(-1, 3))
-    bb_all, vb = _unit_rows(np.asarray(bearings_b, dtype=np.float64).reshape(-1, 3))
+    ba_all, va = unit_masked(np.asarray(bearings_a, dtype=np.float64).reshape(-1, 3))
+    bb_all, vb = unit_masked(np.asarray(bearings_b, dtype=np.float64).reshape(-1, 3))
     if len(ba_all) != len(bb_all):
         raise ValueError(f"bearings_a has {len(ba_all)} rows and bearings_b {len(bb_all)}")
     n_all = len(ba_all)

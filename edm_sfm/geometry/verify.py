@@ -46,8 +46,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .two_view import (RelativePose, _epipolar_sin2, _five_point_ransac, _ransac, _rotation_sin2, _unit_rows,
-                       eight_point, kabsch, relative_pose)
+from ..sphere import unit_masked
+from .two_view import (RelativePose, _epipolar_sin2, _five_point_ransac, _ransac, _rotation_sin2, eight_point, kabsch,
+                       relative_pose)
 
 
 @dataclass
@@ -91,7 +92,7 @@ class Verdict:
 
 def sphere_coverage(bearings: np.ndarray, bands: int = 6) -> float:
     """Fraction of the sphere's area in the cells (equal-area grid of ``bands`` x ``2 bands``) that hold a bearing."""
-    b, valid = _unit_rows(np.asarray(bearings, dtype=np.float64).reshape(-1, 3))
+    b, valid = unit_masked(np.asarray(bearings, dtype=np.float64).reshape(-1, 3))
     b = b[valid]
     if not len(b):
         return 0.0
@@ -109,8 +110,8 @@ def chance_inliers(bearings_a: np.ndarray, bearings_b: np.ndarray, max_error_deg
     chance. The stronger the solver, the more it finds by chance too (the 5-point one about twice the 8-point's
     on a hundred matches), so the null must use the solver the pose came from. ``stop_at``: return as soon as
     a shuffling reaches this many (the verdict is known: the maximum only grows)."""
-    ba, va = _unit_rows(np.asarray(bearings_a, dtype=np.float64).reshape(-1, 3))
-    bb, vb = _unit_rows(np.asarray(bearings_b, dtype=np.float64).reshape(-1, 3))
+    ba, va = unit_masked(np.asarray(bearings_a, dtype=np.float64).reshape(-1, 3))
+    bb, vb = unit_masked(np.asarray(bearings_b, dtype=np.float64).reshape(-1, 3))
     ba, bb = ba[va & vb], bb[va & vb]
     size = 2 if rotation_only else 8
     if len(ba) <= size:

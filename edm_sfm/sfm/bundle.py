@@ -24,6 +24,7 @@ import gtsam
 import numpy as np
 
 from edm_sfm import sphere
+from edm_sfm.geometry.poses import camera_center, pose_from_center
 from edm_sfm.sfm.tracks import Poses, Tracks, points_in_cameras
 
 
@@ -170,7 +171,7 @@ def bundle_adjust(tracks: Tracks, poses: Poses, fixed: int, options: BundleOptio
     images = set(tracks.image[used].tolist()) | {fixed}
     for i in images:
         R, t = poses[i]
-        values.insert(_camera_key(i), gtsam.SphericalCamera(gtsam.Pose3(gtsam.Rot3(R.T), -R.T @ t)))
+        values.insert(_camera_key(i), gtsam.SphericalCamera(gtsam.Pose3(gtsam.Rot3(R.T), camera_center(R, t))))
     points = np.unique(tracks.track[used])
     for p in points:
         values.insert(_point_key(int(p)), tracks.points[p])
@@ -179,7 +180,7 @@ def bundle_adjust(tracks: Tracks, poses: Poses, fixed: int, options: BundleOptio
             gtsam.Unit3(tracks.bearing[k]), noise, _camera_key(int(tracks.image[k])), _point_key(int(tracks.track[k]))))
     factors.add(gtsam.PriorFactorSphericalCamera(_camera_key(fixed), values.atSphericalCamera(_camera_key(fixed)),
                                                  gtsam.noiseModel.Isotropic.Sigma(6, 1e-8)))
-    centre = {i: -poses[i][0].T @ poses[i][1] for i in images}
+    centre = {i: camera_center(*poses[i]) for i in images}
     distance = {i: float(np.linalg.norm(c - centre[fixed])) for i, c in centre.items()}
     farthest = max(distance, key=distance.get)
     if distance[farthest] > 1e-9:  # else every camera sits on the fixed one: no scale to hold
@@ -195,8 +196,7 @@ def bundle_adjust(tracks: Tracks, poses: Poses, fixed: int, options: BundleOptio
     out = dict(poses)
     for i in images:
         pose = result.atSphericalCamera(_camera_key(i)).pose()
-        R = pose.rotation().matrix().T
-        out[i] = (R, -R @ np.asarray(pose.translation()))
+        out[i] = pose_from_center(pose.rotation().matrix().T, np.asarray(pose.translation()))
     for p in points:
         tracks.points[p] = result.atPoint3(_point_key(int(p)))
     return out, {"observations": len(used), "points": len(points), "iterations": optimizer.iterations(),

@@ -34,7 +34,8 @@ import pycolmap
 from edm_sfm import sphere
 from edm_sfm.colmap.database import ErpDatabase
 from edm_sfm.errors import InputError
-from edm_sfm.evaluation import world_rotation_offset
+from edm_sfm.geometry.poses import camera_center, pose_from_center
+from edm_sfm.geometry.similarity import world_rotation_offset
 from edm_sfm.sfm import rotations as rot
 from edm_sfm.sfm import scales
 from edm_sfm.sfm import translations as trans
@@ -146,11 +147,11 @@ class _Stages:
 
 
 def _poses(rotations: dict[int, np.ndarray], centres: dict[int, np.ndarray]) -> Poses:
-    return {i: (rotations[i], -rotations[i] @ centres[i]) for i in centres}
+    return {i: pose_from_center(rotations[i], centres[i]) for i in centres}
 
 
 def _centres(poses: Poses) -> dict[int, np.ndarray]:
-    return {i: -R.T @ t for i, (R, t) in poses.items()}
+    return {i: camera_center(R, t) for i, (R, t) in poses.items()}
 
 
 def _down_axis(poses: Poses) -> np.ndarray:
@@ -167,7 +168,7 @@ def estimate_camera_height(poses: Poses, points: np.ndarray) -> float | None:
     twice on the points near it (so a tilt of the gravity estimate does not bias the height).
     """
     down = _down_axis(poses)
-    centres = np.array([-R.T @ t for R, t in poses.values()])
+    centres = np.array([camera_center(R, t) for R, t in poses.values()])
     cams = centres @ down
     pts = points[np.isfinite(points).all(axis=1)]
     s = pts @ down
@@ -213,12 +214,10 @@ def _scale_factor(scale: ScaleFrom, graph: ViewGraph, poses: Poses, points: np.n
 def _apply_gauge(poses: Poses, points: np.ndarray, first: int, scale: float) -> tuple[Poses, np.ndarray]:
     """World = the first camera's frame, lengths times ``scale``."""
     R0, t0 = poses[first]
-    c0 = -R0.T @ t0
+    c0 = camera_center(R0, t0)
     new_poses = {}
     for i, (R, t) in poses.items():
-        c = -R.T @ t
-        R_new = R @ R0.T
-        new_poses[i] = (R_new, -R_new @ (scale * (R0 @ (c - c0))))
+        new_poses[i] = pose_from_center(R @ R0.T, scale * (R0 @ (camera_center(R, t) - c0)))
     return new_poses, scale * (points - c0) @ R0.T
 
 

@@ -39,6 +39,7 @@ from .. import sphere
 from ..errors import InputError
 from ..fileio import atomic_path, write_json
 from ..geometry import rotation_from_axis_angle
+from ..geometry.poses import camera_center
 from ..images import ImageInfo, nadir_mask, scan_paths
 from ..matching import load_matcher
 from ..matching.base import FeatureMatcher, Matches, verify_pair
@@ -189,12 +190,11 @@ def _covariance(pose: tuple[np.ndarray, np.ndarray], rays: np.ndarray, points: n
     a numeric Jacobian, cluster-robust (the sandwich estimator with the residuals of each map panorama's
     correspondences as one unit, since they share that panorama's errors: its pose and its points)."""
     R0, t0 = pose
-    c0 = -R0.T @ t0
+    c0 = camera_center(R0, t0)
 
     def residuals(x: np.ndarray) -> np.ndarray:
         R = rotation_from_axis_angle(x[:3]) @ R0
-        d = (points - (c0 + x[3:])) @ R.T
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        d = sphere.unit((points - (c0 + x[3:])) @ R.T)
         return np.cross(d, rays)  # (N, 3): the sine of the angle about each axis
 
     h = 1e-6
@@ -232,7 +232,7 @@ def _map_covariance(lmap: Map, names: list[str], weights: np.ndarray, pose: tupl
     weights), each carried to the query as a rigid error of the map around that panorama (its turn ``rho``
     turns the query by ``-R rho`` and moves its centre by ``rho x (c - c_map)``)."""
     R, t = pose
-    centre = -R.T @ t
+    centre = camera_center(R, t)
     total = np.zeros((6, 6))
     for name, weight in zip(names, weights):
         covariance = lmap.pose_covariances.get(name)
@@ -327,7 +327,7 @@ def localize_one(lmap: Map, matching: _Matching, query: ImageInfo, options: Loca
     return {"name": query.name, "ok": True, "reason": "ok",
             "cam_from_world": {"quaternion_wxyz": [float(quaternion[3]), *map(float, quaternion[:3])],
                                "translation": [float(v) for v in t]},
-            "centre": [float(v) for v in -R.T @ t],
+            "centre": [float(v) for v in camera_center(R, t)],
             **extra, "inliers": int(inliers.sum()),
             "covariance_rotvec_centre": np.round(covariance, 12).tolist(),
             "sigma_position": rms_radius(covariance[3:, 3:]),

@@ -26,11 +26,9 @@ import logging
 import numpy as np
 import pycolmap
 
+from ..geometry import skew
+
 log = logging.getLogger(__name__)
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 def world_tangent(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
@@ -39,7 +37,7 @@ def world_tangent(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     moves by ``-2 R^T [t]x d - R^T dt``."""
     J = np.zeros((6, 6))
     J[:3, :3] = -2.0 * rotation.T
-    J[3:, :3] = -2.0 * rotation.T @ _skew(translation)
+    J[3:, :3] = -2.0 * rotation.T @ skew(translation)
     J[3:, 3:] = -rotation.T
     return J
 

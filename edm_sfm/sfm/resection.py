@@ -30,6 +30,7 @@ import pycolmap
 from edm_sfm import sphere
 from edm_sfm.colmap.database import ErpDatabase
 from edm_sfm.geometry import rotation_angle_deg, triangulate_rays
+from edm_sfm.geometry.poses import pose_from_center, relative_motion
 from edm_sfm.sfm.tracks import Poses, Tracks, keypoint_tracks
 from edm_sfm.sfm.view_graph import ViewGraph
 
@@ -79,12 +80,11 @@ def correspondences(full: ViewGraph, tracks: Tracks, track_of: dict[int, np.ndar
 
 def agrees(edge, poses: Poses, max_error_deg: float) -> bool:
     """The edge's relative pose against the posed cameras: rotation, and the baseline direction if it has one."""
-    (R_i, t_i), (R_j, t_j) = poses[edge.i], poses[edge.j]
-    if rotation_angle_deg(edge.rotation, R_j @ R_i.T) > max_error_deg:
+    R, t = relative_motion(poses[edge.i], poses[edge.j])  # cam_j_from_cam_i
+    if rotation_angle_deg(edge.rotation, R) > max_error_deg:
         return False
     if not edge.has_baseline:
         return True
-    t = t_j - R_j @ R_i.T @ t_i  # cam_j_from_cam_i translation
     norm = np.linalg.norm(t)
     return bool(norm > 0 and np.degrees(np.arccos(np.clip(edge.translation @ t / norm, -1, 1))) <= max_error_deg)
 
@@ -158,7 +158,7 @@ def pose_from_points(image: int, pixels: np.ndarray, points: np.ndarray, camera:
     for R in [R for R in rotations + ([prior] if prior is not None else []) if near_prior(R)]:
         centre, mask = centre_from_rays(rays, points, R, max_error_deg, options.centre_iterations, seed=image)
         if mask.sum() >= options.min_centre_inliers:
-            candidates.append((R, -R @ centre))
+            candidates.append(pose_from_center(R, centre))
     if len(pixels) >= options.min_inliers:
         estimation = pycolmap.AbsolutePoseEstimationOptions()
         estimation.ransac.max_error = options.max_error_px

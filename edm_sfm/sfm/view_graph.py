@@ -11,9 +11,12 @@ from __future__ import annotations
 import itertools
 import os
 from collections import defaultdict
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import sparse
+from scipy.sparse.csgraph import connected_components
 
 from edm_sfm.colmap.database import Config, ErpDatabase
 from edm_sfm.geometry import rotation_angle_deg
@@ -132,15 +135,25 @@ def prune_by_cycles(graph: ViewGraph, max_error_deg: float = 3.0) -> list[tuple[
         removed += drop
 
 
-def reachable(adj: dict, start) -> set:
-    """The nodes connected to ``start`` in an adjacency map (``start`` included)."""
-    comp, stack = {start}, [start]
-    while stack:
-        for n in adj.get(stack.pop(), ()):
-            if n not in comp:
-                comp.add(n)
-                stack.append(n)
-    return comp
+def connected_sets(adj: Mapping) -> list[set]:
+    """The connected sets of nodes of a symmetric adjacency map (node -> neighbours; any sortable nodes), largest
+    first (ties: the one holding the smallest node first)."""
+    nodes = sorted(set(adj).union(*adj.values()))
+    if not nodes:
+        return []
+    index = {n: k for k, n in enumerate(nodes)}
+    ends = np.array([(index[a], index[b]) for a, near in adj.items() for b in near], np.int64).reshape(-1, 2)
+    matrix = sparse.coo_matrix((np.ones(len(ends)), (ends[:, 0], ends[:, 1])), shape=(len(nodes), len(nodes)))
+    _, labels = connected_components(matrix, directed=False)
+    found: dict[int, set] = defaultdict(set)
+    for node, label in zip(nodes, labels):
+        found[int(label)].add(node)
+    return sorted(found.values(), key=lambda c: (-len(c), min(c)))
+
+
+def reachable(adj: Mapping, start) -> set:
+    """The nodes connected to ``start`` in a symmetric adjacency map (``start`` included)."""
+    return next((c for c in connected_sets(adj) if start in c), {start})
 
 
 def largest_component(graph: ViewGraph) -> set[int]:
@@ -150,12 +163,7 @@ def largest_component(graph: ViewGraph) -> set[int]:
 
 def components(graph: ViewGraph) -> list[set[int]]:
     """The connected components, largest first (ties: the one holding the smallest id first)."""
-    adj, seen, found = graph.neighbours(), set(), []
-    for start in sorted(adj):
-        if start not in seen:
-            found.append(reachable(adj, start))
-            seen |= found[-1]
-    return sorted(found, key=lambda c: (-len(c), min(c)))
+    return connected_sets(graph.neighbours())
 
 
 def solvable_component(graph: ViewGraph) -> tuple[set[int], int]:
@@ -166,18 +174,9 @@ def solvable_component(graph: ViewGraph) -> tuple[set[int], int]:
     return ((with_baseline or found or [set()])[0], len(found))
 
 
-def largest_set(adj: dict) -> set:
-    """The largest connected set of nodes of an adjacency map (ties: the one holding the smallest node)."""
-    seen: set = set()
-    best: set = set()
-    for start in sorted(adj):
-        if start in seen:
-            continue
-        comp = reachable(adj, start)
-        seen |= comp
-        if len(comp) > len(best):
-            best = comp
-    return best
+def largest_set(adj: Mapping) -> set:
+    """The largest connected set of nodes of a symmetric adjacency map (ties: the one holding the smallest node)."""
+    return next(iter(connected_sets(adj)), set())
 
 
 def keep_nodes(graph: ViewGraph, nodes: set[int]) -> None:

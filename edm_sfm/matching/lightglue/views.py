@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...sphere import CUBE_FACES, bearing_to_pixel, look_rotation, pinhole_intrinsics, pinhole_view, pixel_grid
+from ...sphere import CUBE_FACES, bearing_to_pixel, look_rotation, pinhole_intrinsics, pinhole_view, pixel_grid, unit
 
 PROJECTIONS = ("cube", "erp", "twin")
 
@@ -31,7 +31,7 @@ class View:
     def to_erp_pixels(self, points: np.ndarray, width: int, height: int) -> np.ndarray:
         """View pixels (N,2) (centres at +0.5) -> ERP pixels of a ``width`` x ``height`` panorama."""
         rays = np.c_[points, np.ones(len(points))] @ np.linalg.inv(self.K).T @ self.erp_from_view.T
-        return bearing_to_pixel(rays / np.linalg.norm(rays, axis=1, keepdims=True), width, height)
+        return bearing_to_pixel(unit(rays), width, height)
 
 
 def cube_views(rgb: np.ndarray, fov_deg: float = 100.0, scale: float = 1.0) -> list[View]:
