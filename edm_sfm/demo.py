@@ -8,7 +8,7 @@ import numpy as np
 import pycolmap
 
 from .colmap import registered_poses
-from .data.synthetic import make_sample
+from .data.sample import make_sample
 from .evaluation import evaluate_poses
 from .sfm.pipeline import ReconstructOptions, reconstruct
 

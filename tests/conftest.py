@@ -2,7 +2,7 @@
 
 import pytest
 
-from edm_sfm.data.synthetic import make_sample
+from edm_sfm.data.sample import make_sample
 
 
 @pytest.fixture(scope="session")

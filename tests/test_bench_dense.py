@@ -38,7 +38,7 @@ def test_ground_truth_matcher_gives_the_true_warp(tmp_path):
     correspondences: triangulating them with the true poses gives the rendered depth."""
     from edm_sfm.bench.dense import GroundTruthMatcher
     from edm_sfm.geometry.poses import relative_motion
-    from edm_sfm.data.synthetic import make_sample
+    from edm_sfm.data.sample import make_sample
     from edm_sfm.dense.triangulate import depth_from_warp
     from edm_sfm.images import read_rgb
 

@@ -10,26 +10,26 @@ import pytest
 
 from edm_sfm import sphere
 from edm_sfm.data import correspondence as corr
-from edm_sfm.data import synthetic as syn
+from edm_sfm.data import mesh, render
 from edm_sfm.data import textures as tx
 from edm_sfm.geometry.poses import as_rt, camera_center, pose_from_center, relative_motion
 
 W, H = 256, 128
 
 
-def pillar_room() -> syn.Scene:
+def pillar_room() -> mesh.Scene:
     """A 6 x 5 x 2.7 m room, textured, with four pillars and a cabinet that occlude each other."""
     rng = np.random.default_rng(5)
-    b = syn.SceneBuilder()
+    b = mesh.SceneBuilder()
     photos = tx.available_photos(tx.COLOUR_PHOTOS)
     walls = b.material("walls", tx.collage(tx.texels((6, 3), 80), rng, names=photos), (6.0, 3.0))
     floor = b.material("floor", tx.wood(tx.texels((4, 4), 80), rng), (4.0, 4.0))
     ceiling = b.material("ceiling", tx.ceiling_panels(tx.texels((3, 3), 80), rng, panel=60), (3.0, 3.0))
-    b.add(syn.room(6.0, 5.0, 2.7, floor, ceiling, walls))
+    b.add(mesh.room(6.0, 5.0, 2.7, floor, ceiling, walls))
     stone = b.material("stone", tx.bricks(tx.texels((2, 2), 80), rng), (2.0, 2.0))
     for x, z in ((-1.5, 1.0), (0.0, 1.4), (1.5, 1.0), (0.8, -1.5)):
-        b.add(syn.cylinder((x, 0.0, z), 0.25, 2.7, stone, segments=24))
-    b.add(syn.box((-2.9, -1.8, -1.5), (-2.4, 0.0, 0.5), stone, rng=rng))
+        b.add(mesh.cylinder((x, 0.0, z), 0.25, 2.7, stone, segments=24))
+    b.add(mesh.box((-2.9, -1.8, -1.5), (-2.4, 0.0, 0.5), stone, rng=rng))
     b.light((0.0, -2.4, 0.0))
     return b.build()
 
@@ -40,7 +40,7 @@ def pose_at(x: float, z: float, yaw: float = 0.0, height: float = 1.5) -> tuple[
 
 
 @pytest.fixture(scope="module")
-def scene() -> syn.Scene:
+def scene() -> mesh.Scene:
     return pillar_room()
 
 
@@ -48,8 +48,8 @@ def scene() -> syn.Scene:
 def pair(scene):
     """Two views 0.9 m apart (constant lighting: the renderer's shading is view-independent)."""
     pa, pb = pose_at(-0.3, -0.4, 0.3), pose_at(0.5, -0.1, 2.0, 1.35)
-    va = syn.render_view(scene, *pa, W, H, supersample=2, occlusion=0.5, threads=1)
-    vb = syn.render_view(scene, *pb, W, H, supersample=2, occlusion=0.5, threads=1)
+    va = render.render_view(scene, *pa, W, H, supersample=2, occlusion=0.5, threads=1)
+    vb = render.render_view(scene, *pb, W, H, supersample=2, occlusion=0.5, threads=1)
     return va, vb, pa, pb
 
 
@@ -106,7 +106,7 @@ def test_matching_pixels_have_matching_colours(pair) -> None:
 
 def test_overlap_falls_as_the_baseline_grows(scene) -> None:
     def depth(pose):
-        return syn.render_view(scene, *pose, 128, 64, supersample=1, shadows=False, threads=1)["depth"]
+        return render.render_view(scene, *pose, 128, 64, supersample=1, shadows=False, threads=1)["depth"]
 
     start = pose_at(-0.5, -0.5, 0.0)
     d0 = depth(start)

@@ -12,7 +12,7 @@ import pytest
 from edm_sfm import sphere
 from edm_sfm.data import correspondence as corr
 from edm_sfm.data import readers
-from edm_sfm.data import synthetic as syn
+from edm_sfm.data import mesh, render
 from edm_sfm.data import textures as tx
 from edm_sfm.data.dataset import PairDataset
 from edm_sfm.errors import InputError
@@ -26,15 +26,15 @@ def pose(x: float, z: float, yaw: float) -> tuple[np.ndarray, np.ndarray]:
     return R, -R @ np.array([x, -1.5, z])
 
 
-def small_room() -> syn.Scene:
+def small_room() -> mesh.Scene:
     """A 5 x 4 x 2.6 m room with textured walls, a cabinet and a lamp (cheap to build)."""
     rng = np.random.default_rng(2)
-    b = syn.SceneBuilder()
+    b = mesh.SceneBuilder()
     walls = b.material("walls", tx.bricks(tx.texels((3, 3), 60), rng), (3.0, 3.0))
     floor = b.material("floor", tx.wood(tx.texels((3, 3), 60), rng), (3.0, 3.0))
     pictures = b.material("pictures", tx.photo_tiles(tx.texels((2, 2), 60), rng, tile=40), (2.0, 2.0))
-    b.add(syn.room(5.0, 4.0, 2.6, floor, walls, walls))
-    b.add(syn.box((1.5, -1.8, 0.5), (2.2, 0.0, 1.9), pictures, rng=rng))
+    b.add(mesh.room(5.0, 4.0, 2.6, floor, walls, walls))
+    b.add(mesh.box((1.5, -1.8, 0.5), (2.2, 0.0, 1.9), pictures, rng=rng))
     b.light((0.0, -2.3, 0.0))
     return b.build()
 
@@ -45,7 +45,7 @@ def views():
     out = []
     for k, (x, z, yaw) in enumerate(((0.0, -0.5, 0.2), (0.6, -0.3, 1.0))):
         R, t = pose(x, z, yaw)
-        rgb, depth = syn.render_erp(scene, R, t, W, H, supersample=1, threads=1)
+        rgb, depth = render.render_erp(scene, R, t, W, H, supersample=1, threads=1)
         out.append(readers.View(f"v{k}.png", rgb, depth, (R, t)))
     return scene, out
 
@@ -126,7 +126,7 @@ def test_replica_shifted_view_matches_a_true_render(views, tmp_path) -> None:
     assert np.array_equal(read.depth, v.depth) and read.name == "room.png"
     read.pose = v.pose  # place the fixture's view where it was rendered, to compare with the truth
     shifted = readers.shifted_view(read, (0.4, 0.0, 0.2), yaw=0.5)
-    _, truth = syn.render_erp(scene, *shifted.pose, W, H, supersample=1, threads=1)
+    _, truth = render.render_erp(scene, *shifted.pose, W, H, supersample=1, threads=1)
     have = shifted.depth > 0
     assert have.mean() > 0.85
     rel = np.abs(shifted.depth - truth)[have] / truth[have]

@@ -8,7 +8,8 @@ import open3d as o3d
 import pytest
 
 from edm_sfm import sphere
-from edm_sfm.data.synthetic import make_sample, render_erp, sample_scene, sample_trajectory
+from edm_sfm.data.render import render_erp
+from edm_sfm.data.sample import make_sample, sample_scene, sample_trajectory
 from edm_sfm.dense import depth_from_warp, fuse_depths
 from edm_sfm.dense.pipeline import DenseOptions, dense_reconstruct
 from edm_sfm.geometry.poses import relative_motion

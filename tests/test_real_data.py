@@ -16,7 +16,7 @@ from edm_sfm.bench.edm_stages import auroc, stage_statistics
 from edm_sfm.bench.features import probe
 from edm_sfm.data.dataset import MixedPairs, PairDataset
 from edm_sfm.data.rotations import write_rotation_scene
-from edm_sfm.data.synthetic import poses_document
+from edm_sfm.data.pose_files import poses_document
 from edm_sfm.errors import InputError
 from edm_sfm.images import parse_size
 

@@ -5,7 +5,8 @@ import pytest
 
 from edm_sfm import sphere
 from edm_sfm.geometry.poses import relative_motion
-from edm_sfm.data.synthetic import render_erp, sample_scene, sample_trajectory
+from edm_sfm.data.render import render_erp
+from edm_sfm.data.sample import sample_scene, sample_trajectory
 from edm_sfm.matching.refine import refine_warp
 
 W, H = 512, 256

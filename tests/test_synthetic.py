@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 
 from edm_sfm import sphere
-from edm_sfm.data import synthetic as syn
+from edm_sfm.data import mesh, pose_files, render, sample
 from edm_sfm.geometry.poses import camera_center
 
 W, H = 384, 192  # small renders keep the suite fast
 
 
 @pytest.fixture(scope="module")
-def scene() -> syn.Scene:
-    return syn.sample_scene(0)
+def scene() -> mesh.Scene:
+    return sample.sample_scene(0)
 
 
 def lift(depth: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -29,26 +29,26 @@ def lift(depth: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def test_builders_face_the_right_way() -> None:
-    b = syn.box((0, -1, 0), (2, 0, 1), 0)
+    b = mesh.box((0, -1, 0), (2, 0, 1), 0)
     centres = b.vertices[b.triangles].mean(1)
     assert np.all(np.einsum("ij,ij->i", b.normals(), centres - (1.0, -0.5, 0.5)) > 0)  # outwards
-    r = syn.room(6, 5, 2.7, 0, 1, 2)
+    r = mesh.room(6, 5, 2.7, 0, 1, 2)
     centres = r.vertices[r.triangles].mean(1)
     assert np.all(np.einsum("ij,ij->i", r.normals(), centres - (0.0, -1.35, 0.0)) < 0)  # inwards
-    c = syn.cylinder((0, 0, 0), 0.5, 1.0, 0, segments=16)
+    c = mesh.cylinder((0, 0, 0), 0.5, 1.0, 0, segments=16)
     side = c.triangles[: 2 * 16]
     mid = c.vertices[side].mean(1)
     radial = mid * (1, 0, 1)
     assert np.all(np.einsum("ij,ij->i", c.normals()[: 2 * 16], radial) > 0)
-    floor_u, floor_v = syn.face_axes(np.array([0.0, -1.0, 0.0]))
+    floor_u, floor_v = mesh.face_axes(np.array([0.0, -1.0, 0.0]))
     assert np.allclose(np.cross(floor_u, floor_v), (0, -1, 0))
-    wall_u, wall_v = syn.face_axes(np.array([1.0, 0.0, 0.0]))
+    wall_u, wall_v = mesh.face_axes(np.array([1.0, 0.0, 0.0]))
     assert np.allclose(wall_v, (0, 1, 0))  # texture rows run down the wall: pictures stand upright
 
 
-def test_depth_is_distance_along_the_ray(scene: syn.Scene) -> None:
+def test_depth_is_distance_along_the_ray(scene: mesh.Scene) -> None:
     R, t = np.eye(3), -np.array([0.0, -1.5, 0.0])  # level camera at the room centre, 1.5 m high
-    rgb, depth = syn.render_erp(scene, R, t, W, H, supersample=1)
+    rgb, depth = render.render_erp(scene, R, t, W, H, supersample=1)
     assert rgb.shape == (H, W, 3) and rgb.dtype == np.uint8 and depth.dtype == np.float32
     # pixels looking at the free part of the wall x = +3 (theta 90..100 deg, |phi| < 20 deg)
     uv = sphere.pixel_grid(W, H)
@@ -58,9 +58,9 @@ def test_depth_is_distance_along_the_ray(scene: syn.Scene) -> None:
     expected = 3.0 / (np.sin(theta) * np.cos(phi))
     np.testing.assert_allclose(depth[sel], expected[sel], rtol=1e-5)
     # every lifted pixel of a trajectory view lies on the triangle its ray hit
-    R, t = syn.sample_trajectory(0, 2)[1]
-    hits = syn.cast_erp_rays(scene, R, t, W, H)
-    _, depth = syn.render_erp(scene, R, t, W, H, supersample=2)
+    R, t = sample.sample_trajectory(0, 2)[1]
+    hits = render.cast_erp_rays(scene, R, t, W, H)
+    _, depth = render.render_erp(scene, R, t, W, H, supersample=2)
     assert depth.min() > 0  # a closed room: every ray hits
     points = lift(depth, R, t).reshape(-1, 3)
     corners = scene.mesh.vertices[scene.mesh.triangles[hits["tri"].ravel()]]
@@ -75,19 +75,19 @@ def test_depth_is_distance_along_the_ray(scene: syn.Scene) -> None:
     np.testing.assert_allclose(bary, hits["bary"].reshape(-1, 2), atol=1e-3)
 
 
-def test_upright(scene: syn.Scene) -> None:
-    R, t = syn.sample_trajectory(0, 1)[0]
-    _, depth = syn.render_erp(scene, R, t, W, H, supersample=1)
+def test_upright(scene: mesh.Scene) -> None:
+    R, t = sample.sample_trajectory(0, 1)[0]
+    _, depth = render.render_erp(scene, R, t, W, H, supersample=1)
     camera_height = -camera_center(R, t)[1]
     bottom, top = depth[-1].mean(), depth[0].mean()  # rows next to the poles
     assert abs(bottom - camera_height) < 0.05  # floor (or the 12 mm rug) below
-    assert abs(top - (syn.ROOM_SIZE[2] - camera_height)) < 0.08  # ceiling (or a lamp panel) above
+    assert abs(top - (sample.ROOM_SIZE[2] - camera_height)) < 0.08  # ceiling (or a lamp panel) above
 
 
-def test_colours_agree_between_views(scene: syn.Scene) -> None:
-    (R0, t0), (R1, t1) = syn.sample_trajectory(0, 2)
-    rgb0, depth0 = syn.render_erp(scene, R0, t0, W, H)
-    rgb1, depth1 = syn.render_erp(scene, R1, t1, W, H)
+def test_colours_agree_between_views(scene: mesh.Scene) -> None:
+    (R0, t0), (R1, t1) = sample.sample_trajectory(0, 2)
+    rgb0, depth0 = render.render_erp(scene, R0, t0, W, H)
+    rgb1, depth1 = render.render_erp(scene, R1, t1, W, H)
     world = lift(depth0, R0, t0)
     cam1 = world @ R1.T + t1
     uv1 = sphere.bearing_to_pixel(cam1, W, H)
@@ -110,7 +110,7 @@ def test_colours_agree_between_views(scene: syn.Scene) -> None:
 
 def test_trajectory_is_a_plausible_walk() -> None:
     for seed in (0, 1, 2):
-        poses = syn.sample_trajectory(seed, 12)
+        poses = sample.sample_trajectory(seed, 12)
         centres = np.array([camera_center(R, t) for R, t in poses])
         heights = -centres[:, 1]
         assert np.all((heights >= 1.2) & (heights <= 1.7))
@@ -120,18 +120,18 @@ def test_trajectory_is_a_plausible_walk() -> None:
             up = R.T @ np.array([0.0, -1.0, 0.0])  # the camera's up axis in the world
             assert math.degrees(math.acos(min(1.0, -up[1]))) <= 3.0 + 1e-9
             assert np.allclose(R @ R.T, np.eye(3)) and np.linalg.det(R) > 0
-        for x0, z0, x1, z1 in syn._OBSTACLES.values():
+        for x0, z0, x1, z1 in sample._OBSTACLES.values():
             dx = np.maximum(np.maximum(x0 - centres[:, 0], centres[:, 0] - x1), 0)
             dz = np.maximum(np.maximum(z0 - centres[:, 2], centres[:, 2] - z1), 0)
             assert np.all(np.hypot(dx, dz) >= 0.25)
-        half = np.array(syn.ROOM_SIZE[:2]) / 2 - 0.5
+        half = np.array(sample.ROOM_SIZE[:2]) / 2 - 0.5
         assert np.all(np.abs(centres[:, [0, 2]]) <= half)
 
 
 def test_make_sample_is_deterministic_and_resumable(tmp_path) -> None:
     kwargs = dict(seed=0, num_views=3, width=W, height=H)
-    a = syn.make_sample(tmp_path / "a", **kwargs)
-    b = syn.make_sample(tmp_path / "b", **kwargs)
+    a = sample.make_sample(tmp_path / "a", **kwargs)
+    b = sample.make_sample(tmp_path / "b", **kwargs)
     assert a["rendered"] == b["rendered"] == ["pano_000.jpg", "pano_001.jpg", "pano_002.jpg"]
     files = ["poses.json", "scene.ply"] + [f"images/pano_00{i}.jpg" for i in range(3)] + \
         [f"depth/pano_00{i}.npy" for i in range(3)]
@@ -143,7 +143,7 @@ def test_make_sample_is_deterministic_and_resumable(tmp_path) -> None:
     assert depth.shape == (H, W) and depth.dtype == np.float32
 
     # poses.json round trip and the scene extent definition
-    poses = syn.load_poses(tmp_path / "a")
+    poses = pose_files.load_poses(tmp_path / "a")
     assert list(poses) == a["names"]
     for name, (R, t) in a["poses"].items():
         np.testing.assert_allclose(poses[name][0], R, atol=1e-12)
@@ -164,33 +164,33 @@ def test_make_sample_is_deterministic_and_resumable(tmp_path) -> None:
 
     # a re-run skips everything; a missing file is re-made, byte-identical
     before = {n: (tmp_path / "a" / n).stat().st_mtime_ns for n in files}
-    again = syn.make_sample(tmp_path / "a", **kwargs)
+    again = sample.make_sample(tmp_path / "a", **kwargs)
     assert again["rendered"] == []
     assert before == {n: (tmp_path / "a" / n).stat().st_mtime_ns for n in files}
     (tmp_path / "a" / "images" / "pano_001.jpg").unlink()
-    again = syn.make_sample(tmp_path / "a", **kwargs)
+    again = sample.make_sample(tmp_path / "a", **kwargs)
     assert again["rendered"] == ["pano_001.jpg"]
     assert (tmp_path / "a" / "images" / "pano_001.jpg").read_bytes() == \
         (tmp_path / "b" / "images" / "pano_001.jpg").read_bytes()
     assert not (tmp_path / "a" / ".partial").exists()  # no temporary files left behind
 
 
-def test_threads_do_not_change_the_render(scene: syn.Scene) -> None:
-    R, t = syn.sample_trajectory(3, 1)[0]
-    one = syn.render_erp(scene, R, t, 128, 64, threads=1)
-    two = syn.render_erp(scene, R, t, 128, 64, threads=2)
+def test_threads_do_not_change_the_render(scene: mesh.Scene) -> None:
+    R, t = sample.sample_trajectory(3, 1)[0]
+    one = render.render_erp(scene, R, t, 128, 64, threads=1)
+    two = render.render_erp(scene, R, t, 128, 64, threads=2)
     assert np.array_equal(one[0], two[0]) and np.array_equal(one[1], two[1])
 
 
-def test_render_view_normals_tripod_and_corner_darkening(scene: syn.Scene) -> None:
+def test_render_view_normals_tripod_and_corner_darkening(scene: mesh.Scene) -> None:
     R, t = np.eye(3), -np.array([0.0, -1.5, 0.3])  # level camera, 1.5 m high
-    plain = syn.render_view(scene, R, t, 128, 64, supersample=1, normals=True, threads=1)
+    plain = render.render_view(scene, R, t, 128, 64, supersample=1, normals=True, threads=1)
     n = plain["normals"]
     np.testing.assert_allclose(np.linalg.norm(n, axis=-1), 1.0, atol=1e-5)
     assert np.all(np.einsum("hwc,hwc->hw", n, sphere.bearing_grid(128, 64)) < 0)  # facing the camera
     assert np.allclose(n[-1], (0.0, -1.0, 0.0), atol=1e-4)  # the floor (or rug) below points up (-y)
     # a tripod top (a disc of radius 5 cm, 25 cm under the camera) darkens the nadir
-    pole = syn.render_view(scene, R, t, 128, 64, supersample=1, tripod_radius=0.05, threads=1)
+    pole = render.render_view(scene, R, t, 128, 64, supersample=1, tripod_radius=0.05, threads=1)
     np.testing.assert_allclose(pole["depth"][-1], 0.25 / np.cos(np.pi / 128), rtol=1e-4)
     assert pole["rgb"][-1].mean() < 0.12 < plain["rgb"][-1].mean()
     assert np.array_equal(pole["depth"][:32], plain["depth"][:32])  # the upper half is unchanged
@@ -198,7 +198,7 @@ def test_render_view_normals_tripod_and_corner_darkening(scene: syn.Scene) -> No
     blob_deg = 90 - ((rows.min() + 0.5) / 64 * 180 - 90)  # angular radius of the blob around the nadir
     assert abs(blob_deg - np.degrees(np.arctan(0.05 / 0.25))) < 3
     # ambient occlusion darkens where the floor meets the walls, not the middle of a wall
-    lit = syn.render_view(scene, R, t, 128, 64, supersample=1, occlusion=0.8, threads=1)
+    lit = render.render_view(scene, R, t, 128, 64, supersample=1, occlusion=0.8, threads=1)
     ratio = lit["rgb"].mean(-1) / np.maximum(plain["rgb"].mean(-1), 1e-3)
     phi = (np.arange(64) + 0.5) / 64 * 180 - 90
     corner_rows = np.abs(phi - np.degrees(np.arctan(1.5 / 2.8))) < 2  # the floor-wall line behind (z = -2.5)

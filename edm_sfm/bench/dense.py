@@ -24,7 +24,8 @@ import pycolmap
 
 from ..colmap.mapping import points_arrays, registered_poses
 from ..data.correspondence import gt_warp
-from ..data.synthetic import first_surface, make_sample
+from ..data.render import first_surface
+from ..data.sample import make_sample
 from ..errors import InputError
 from ..geometry.poses import camera_center
 from ..geometry.similarity import align_sim3, apply_sim3

@@ -14,9 +14,9 @@ import time
 import numpy as np
 
 from edm_sfm.data import layouts
-from edm_sfm.data.scenes import generate_scene
-from edm_sfm.data import synthetic as syn
 from edm_sfm.data.generate import SynthConfig
+from edm_sfm.data.render import render_view
+from edm_sfm.data.scenes import generate_scene
 
 
 def benchmark(width: int = 640, height: int = 320, frames: int = 20, scenes: int = 4, threads: int | None = None,
@@ -28,12 +28,12 @@ def benchmark(width: int = 640, height: int = 320, frames: int = 20, scenes: int
         started = time.perf_counter()
         gen = generate_scene(config.seed, index, config.split)
         poses = layouts.walk(gen, per_scene + 1, np.random.default_rng(index))
-        syn.render_view(gen.scene, *poses[0], 64, 32, 1, threads=threads)  # build the ray-casting structures
+        render_view(gen.scene, *poses[0], 64, 32, 1, threads=threads)  # build the ray-casting structures
         built += time.perf_counter() - started
         started, cpu = time.perf_counter(), time.process_time()
         for R, t in poses[1:]:
-            syn.render_view(gen.scene, R, t, width, height, config.supersample, occlusion=config.occlusion,
-                            light_scale=config.light_scale, threads=threads)
+            render_view(gen.scene, R, t, width, height, config.supersample, occlusion=config.occlusion,
+                        light_scale=config.light_scale, threads=threads)
             count += 1
         render_s += time.perf_counter() - started
         cpu_s += time.process_time() - cpu

@@ -23,7 +23,9 @@ import pycolmap
 
 from edm_sfm import sphere
 from edm_sfm.colmap import ErpDatabase, PairGeometry, run_mapper
-from edm_sfm.data.synthetic import Scene, box, first_surface, room, sample_scene, sample_trajectory
+from edm_sfm.data.mesh import Scene, box, room
+from edm_sfm.data.render import first_surface
+from edm_sfm.data.sample import sample_scene, sample_trajectory
 from edm_sfm.evaluation import accurate_poses, evaluate_poses
 from edm_sfm.geometry import relative_pose
 from edm_sfm.geometry.poses import camera_center, pose_from_center

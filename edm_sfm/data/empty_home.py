@@ -5,7 +5,7 @@ doorways, closed doors on walls, windows whose exterior is over-exposed (near wh
 textures (carpet, tiles, stone; :mod:`edm_sfm.data.cc0`) or procedural wood planks, sun patches (bright
 quadrilaterals on the floor where sunlight falls through a window), ceiling lights, no furniture. The floor
 plans are :mod:`edm_sfm.data.layouts`' suites of 3-5 rooms joined by doorways. World frame as
-:mod:`edm_sfm.data.synthetic` (y down, floor y = 0).
+:mod:`edm_sfm.data.mesh` (y down, floor y = 0).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import numpy as np
 from edm_sfm.data import cc0
 from edm_sfm.data import layouts as lay
 from edm_sfm.data import textures as tx
-from edm_sfm.data.synthetic import Mesh, SceneBuilder, box, face_axes
+from edm_sfm.data.mesh import Mesh, SceneBuilder, box, face_axes
 
 WHITES = ((0.93, 0.93, 0.92), (0.92, 0.91, 0.88), (0.90, 0.89, 0.85), (0.91, 0.91, 0.90), (0.88, 0.87, 0.84))
 FLOOR_TEXTURE_M = (1.6, 2.6)  # metres a shipped 512-texel texture covers (real tile / fabric scale)

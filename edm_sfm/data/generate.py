@@ -31,10 +31,11 @@ import numpy as np
 from edm_sfm.data import capture
 from edm_sfm.data import correspondence as corr
 from edm_sfm.data import layouts
-from edm_sfm.data.pose_files import write_gt_model
-from edm_sfm.data.scenes import generate_scene
-from edm_sfm.data import synthetic as syn
+from edm_sfm.data import pose_files
 from edm_sfm.data import textures as tx
+from edm_sfm.data.mesh import WORLD_FRAME
+from edm_sfm.data.render import render_view
+from edm_sfm.data.scenes import generate_scene
 from edm_sfm.errors import InputError
 
 FORMAT_VERSION = 2  # 2: ambient occlusion on a coarser grid, more suites and corridors
@@ -126,9 +127,9 @@ def render_scene(out_dir: Path, index: int, config: SynthConfig, threads: int | 
         if not home:
             tripod = float(rng.uniform(0.02, 0.07)) if rng.random() < config.tripod_probability else 0.0
             tripod = tripod if config.tripod else 0.0
-        view = syn.render_view(gen.scene, R, t, config.width, config.height, config.supersample,
-                               occlusion=config.occlusion, tripod_radius=tripod, light_scale=config.light_scale,
-                               threads=threads)
+        view = render_view(gen.scene, R, t, config.width, config.height, config.supersample,
+                           occlusion=config.occlusion, tripod_radius=tripod, light_scale=config.light_scale,
+                           threads=threads)
         if home:
             rgb = capture.apply(view["rgb"], rig, rng, augment=config.photometric)
             if rig.tripod_alpha is not None:  # the tripod moves with the camera: no scene depth there
@@ -140,11 +141,11 @@ def render_scene(out_dir: Path, index: int, config: SynthConfig, threads: int | 
         depths[name], poses[name] = view["depth"], (R, t)
     render_s = time.perf_counter() - started
     write_pairs(work / "pairs.txt", pair_overlaps(depths, poses))
-    write_gt_model(work / "sparse", names, poses_list, config.width, config.height)
+    pose_files.write_gt_model(work / "sparse", names, poses_list, config.width, config.height)
     gen.scene.write_ply(work / "scene.ply")
     meta = {"config": asdict(config), "index": index, "kind": gen.plan.kind, "names": names,
             "rooms": len(set(gen.plan.room_of)), "doors": len(gen.plan.doors), "lights": len(gen.scene.lights),
-            "triangles": int(len(gen.scene.mesh.triangles)), "world_frame": syn.WORLD_FRAME,
+            "triangles": int(len(gen.scene.mesh.triangles)), "world_frame": WORLD_FRAME,
             "render_seconds": round(render_s, 3), "seconds": round(time.perf_counter() - started, 3)}
     (work / "scene.json").write_text(json.dumps(meta, indent=1) + "\n")
     shutil.rmtree(final, ignore_errors=True)
@@ -204,7 +205,7 @@ def scene_poses(scene_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """{image name: (R, t)} cam_from_world of a scene folder: its ``poses.json`` (the sample, rotation scenes)
     or its ``sparse/`` COLMAP model (``data synth`` scenes); InputError if it has neither."""
     if (Path(scene_dir) / "poses.json").exists():
-        return syn.load_poses(scene_dir)
+        return pose_files.load_poses(scene_dir)
     if (Path(scene_dir) / "sparse").is_dir():
         return load_poses(scene_dir)
     raise InputError(f"{scene_dir}: no poses.json or sparse/ model with the true poses")

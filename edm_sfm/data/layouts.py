@@ -5,7 +5,7 @@ rectangles, a corridor) and the doorways that join them (their own low-ceiling p
 solid. Walls are the vertical faces between a space and solid (or between a high and a low ceiling: door
 lintels). Furniture-like boxes and cylinders, door frames, windows and ceiling lamps are added, then a camera
 walks through the free floor (views 0.3-3 m apart, 1.2-1.7 m high, small tilts), crossing the doorways.
-World frame as :mod:`edm_sfm.data.synthetic`: y down, floor at y = 0.
+World frame as :mod:`edm_sfm.data.mesh`: y down, floor at y = 0.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 
 from edm_sfm import sphere
 from edm_sfm.data import textures as tx
-from edm_sfm.data.synthetic import Mesh, Scene, SceneBuilder, box, cylinder, rectangle
+from edm_sfm.data.mesh import Mesh, Scene, SceneBuilder, box, cylinder, face_axes, rectangle
 from edm_sfm.geometry.poses import pose_from_center
 
 CELL = 0.1  # metres per plan cell
@@ -160,10 +160,8 @@ def _greedy_rects(mask: np.ndarray) -> list[tuple[int, int, int, int]]:
 
 
 def _world_rect(centre, normal, size, material: int, shift=(0.0, 0.0)) -> Mesh:
-    """A :func:`~edm_sfm.data.synthetic.rectangle` whose texture coordinates are world-aligned (so abutting
+    """A :func:`~edm_sfm.data.mesh.rectangle` whose texture coordinates are world-aligned (so abutting
     pieces of one surface continue the texture), shifted by ``shift`` metres."""
-    from edm_sfm.data.synthetic import face_axes
-
     u, v = face_axes(np.asarray(normal, np.float64))
     corner = np.asarray(centre, np.float64) - 0.5 * size[0] * u - 0.5 * size[1] * v
     return rectangle(centre, normal, size, material, offset=(corner @ u + shift[0], corner @ v + shift[1]))

@@ -1,12 +1,40 @@
-"""The true poses of a rendered scene folder (the bundled sample's, ``data synth``'s) as files."""
+"""The true poses of a rendered scene folder as files: ``poses.json`` (the bundled sample, rotation pairs of real
+panoramas) and a COLMAP model (the sample's ``sparse_gt/``, ``data synth``'s ``sparse/``)."""
 
 from __future__ import annotations
 
+import json
+import os
 from pathlib import Path
 
 import numpy as np
 
+from edm_sfm.data.mesh import WORLD_FRAME
 from edm_sfm.fileio import atomic_dir
+
+SCENE_EXTENT = "diagonal of the axis-aligned bounding box of the room, metres"
+
+
+def poses_document(names: list[str], poses: list[tuple[np.ndarray, np.ndarray]], width: int, height: int,
+                   scene_extent: float, seed: int) -> dict:
+    """The content of ``poses.json``."""
+    return {
+        "world_frame": WORLD_FRAME,
+        "scene_extent": scene_extent,
+        "scene_extent_definition": SCENE_EXTENT,
+        "seed": seed,
+        "images": {name: {"cam_from_world": {"rotation": R.tolist(), "translation": t.tolist()},
+                          "width": width, "height": height}
+                   for name, (R, t) in zip(names, poses)},
+    }
+
+
+def load_poses(out_dir: str | os.PathLike) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """``poses.json`` of a sample folder -> {image name: (R (3, 3), t (3,))}, cam_from_world."""
+    doc = json.loads((Path(out_dir) / "poses.json").read_text())
+    return {name: (np.array(e["cam_from_world"]["rotation"], np.float64),
+                   np.array(e["cam_from_world"]["translation"], np.float64))
+            for name, e in doc["images"].items()}
 
 
 def write_gt_model(path: str | Path, names: list[str], poses: list[tuple[np.ndarray, np.ndarray]],

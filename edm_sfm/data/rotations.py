@@ -25,7 +25,7 @@ from ..images import read_rgb, scan_folder
 from ..sphere import look_rotation, rotate_erp
 from . import capture
 from .generate import photometric, write_pairs
-from .synthetic import poses_document
+from .pose_files import poses_document
 
 
 def random_rotation(rng: np.random.Generator, max_tilt_deg: float) -> np.ndarray:

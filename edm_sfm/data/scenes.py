@@ -8,7 +8,7 @@ import numpy as np
 from edm_sfm.data import empty_home
 from edm_sfm.data import textures as tx
 from edm_sfm.data.layouts import FINISHES, GeneratedScene, free_mask, furnished_scene, make_plan
-from edm_sfm.data.synthetic import SceneBuilder
+from edm_sfm.data.mesh import SceneBuilder
 
 
 def generate_scene(seed: int, index: int = 0, split: str = "train", kind: str | None = None,
