@@ -21,7 +21,7 @@ import numpy as np
 
 from edm_sfm.bench.two_view import relative_gt
 from edm_sfm.errors import InputError
-from edm_sfm.geometry.two_view import direction_angle_deg, rotation_angle_deg
+from edm_sfm.geometry import direction_angle_deg, rotation_angle_deg
 from edm_sfm.images import ImageInfo, read_rgb, scan_folder
 from edm_sfm.matching import load_matcher
 from edm_sfm.matching.pairs import exhaustive_pairs

@@ -6,6 +6,7 @@ from edm_sfm.geometry.triangulation import (
     triangulate_rays,
     triangulation_angle_deg,
 )
+from edm_sfm.geometry.so3 import rotation_angle_deg, rotation_from_axis_angle, skew
 from edm_sfm.geometry.two_view import (
     SOLVERS,
     RelativePose,
@@ -17,9 +18,6 @@ from edm_sfm.geometry.two_view import (
     essential_from_pose,
     kabsch,
     relative_pose,
-    rotation_angle_deg,
-    rotation_from_axis_angle,
-    skew,
 )
 
 __all__ = [

@@ -10,7 +10,8 @@ module's 8-point essential matrix on the raw bearings (unit vectors are already 
 [-1, 1]) inside a vectorised MSAC RANSAC with local optimisation and an angular residual, decomposed by ray
 cheirality (depths along the bearings, not z); then robust
 Levenberg-Marquardt refinement of (R, t) on the inliers; and a competing rotation-only model (2-point
-Kabsch RANSAC) that turns the answer into ``"pure_rotation"`` when it explains nearly as much.
+Kabsch RANSAC) that turns the answer into ``"pure_rotation"`` when it explains nearly as much. The RANSAC loop
+is :mod:`edm_sfm.geometry.ransac`'s, the rotation helpers :mod:`edm_sfm.geometry.so3`'s.
 """
 
 from __future__ import annotations
@@ -21,43 +22,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import pycolmap
 
+from edm_sfm.geometry.ransac import BATCH, iterations_needed, ransac
+from edm_sfm.geometry.so3 import rotation_from_axis_angle, skew
 from edm_sfm.geometry.triangulation import triangulate_midpoint
 from edm_sfm.sphere import angle_between, unit, unit_masked
 
-_BATCH = 128  # hypotheses per vectorised RANSAC step
-_PREVIEW = 256  # points of the preemptive scoring subset
-_KEEP = 8  # hypotheses per step that are scored on all points
-_LO_SCALES = (3.0, 2.0, 1.5, 1.0, 1.0, 1.0)  # threshold multipliers of the local optimisation refits
 SOLVERS = ("five-point", "eight-point")  # of the essential model in relative_pose
 
 
-# --- small generic helpers -------------------------------------------------------------------
-
-
-def skew(v: np.ndarray) -> np.ndarray:
-    """The 3x3 cross-product matrix [v]x."""
-    x, y, z = np.asarray(v, dtype=np.float64)
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
-def rotation_from_axis_angle(rotvec: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotation vector (..., 3) in radians -> rotation matrices (..., 3, 3)."""
-    w = np.asarray(rotvec, dtype=np.float64)
-    theta = np.linalg.norm(w, axis=-1)[..., None, None]
-    K = np.zeros(w.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
-    K = K - np.swapaxes(K, -1, -2)
-    small = theta < 1e-8
-    a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(theta) / np.where(small, 1.0, theta))
-    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(theta)) / np.where(small, 1.0, theta) ** 2)
-    return np.eye(3) + a * K + b * (K @ K)
-
-
-def rotation_angle_deg(R1: np.ndarray, R2: np.ndarray) -> float:
-    """Angle (degrees) of the rotation ``R1^T R2``, accurate for small and large angles."""
-    D = np.asarray(R1, dtype=np.float64).T @ np.asarray(R2, dtype=np.float64)
-    sin_vec = 0.5 * np.array([D[2, 1] - D[1, 2], D[0, 2] - D[2, 0], D[1, 0] - D[0, 1]])
-    return float(np.degrees(math.atan2(np.linalg.norm(sin_vec), 0.5 * (np.trace(D) - 1.0))))
+# --- small helpers ---------------------------------------------------------------------------
 
 
 def direction_angle_deg(t1: np.ndarray, t2: np.ndarray) -> float:
@@ -128,7 +101,7 @@ def _dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[..., 0, :] * b[..., 0, :] + a[..., 1, :] * b[..., 1, :] + a[..., 2, :] * b[..., 2, :]
 
 
-def _epipolar_sin2(E: np.ndarray, ba: np.ndarray, bb: np.ndarray) -> np.ndarray:
+def epipolar_sin2(E: np.ndarray, ba: np.ndarray, bb: np.ndarray) -> np.ndarray:
     """Mean of the squared sines of the angles of b_a and b_b from their epipolar planes.
     E (..., 3, 3), bearings (N, 3) -> (..., N)."""
     baT, bbT = ba.T, bb.T
@@ -151,72 +124,7 @@ def epipolar_angular_error(E_or_pose, bearings_a: np.ndarray, bearings_b: np.nda
         E = np.asarray(E_or_pose, dtype=np.float64)
     ba, _ = unit_masked(bearings_a)
     bb, _ = unit_masked(bearings_b)
-    return np.arcsin(np.sqrt(np.clip(_epipolar_sin2(E, ba, bb), 0.0, 1.0)))
-
-
-def _sample(rng: np.random.Generator, n: int, k: int, size: int) -> np.ndarray:
-    """``k`` index sets of ``size`` distinct indices in [0, n)."""
-    if n < 64:
-        return np.argsort(rng.random((k, n)), axis=1)[:, :size]
-    idx = rng.integers(0, n, (2 * k, size))
-    s = np.sort(idx, axis=1)
-    idx = idx[np.all(s[:, 1:] != s[:, :-1], axis=1)]
-    return idx[:k]
-
-
-def _iterations_needed(inlier_ratio: float, sample_size: int, confidence: float) -> float:
-    p = inlier_ratio**sample_size
-    if p <= 0.0:
-        return math.inf
-    if p >= 1.0:
-        return 0.0
-    return math.log(1.0 - confidence) / math.log1p(-p)
-
-
-def _ransac(fit, sin2_fn, ba, bb, sample_size, thr2, confidence, max_iterations, rng, min_inlier_ratio=0.0):
-    """Generic vectorised MSAC with local optimisation. ``fit`` maps (..., n, 3) samples to models (..., 3, 3);
-    ``sin2_fn`` gives squared residuals (..., N). Returns (best model or None, inlier mask, iterations).
-
-    ``min_inlier_ratio``: a model with fewer inliers is of no use to the caller, so the iterations stop once a
-    model with that many would have been found with ``confidence`` (the usual bound, taken at that ratio)."""
-    n = len(ba)
-    best_model, best_cost, best_mask = None, math.inf, np.zeros(n, dtype=bool)
-    done = 0
-    needed = max(_iterations_needed(min_inlier_ratio, sample_size, confidence), 1) if min_inlier_ratio > 0 \
-        else max_iterations
-    while done < min(needed, max_iterations):
-        k = int(min(_BATCH, max_iterations - done))
-        idx = _sample(rng, n, k, sample_size)
-        done += k
-        models = fit(ba[idx], bb[idx])
-        if n > 4 * _PREVIEW:  # preemptive scoring: rank on a random subset, fully score the best few
-            sub = rng.integers(0, n, _PREVIEW)
-            pre = sin2_fn(models, ba[sub], bb[sub])
-            pre = np.minimum(np.where(np.isfinite(pre), pre, thr2), thr2).sum(axis=1)
-            models = models[np.argsort(pre)[:_KEEP]]
-        res = sin2_fn(models, ba, bb)
-        res = np.where(np.isfinite(res), res, thr2)
-        costs = np.minimum(res, thr2).sum(axis=1)
-        j = int(np.argmin(costs))
-        if costs[j] >= best_cost:
-            continue
-        model, cost, r = models[j], costs[j], res[j]
-        for scale in _LO_SCALES:  # local optimisation: refit on the (widened) inliers while the cost drops
-            fit_mask = r < scale * scale * thr2
-            if fit_mask.sum() <= sample_size:
-                continue
-            m2 = fit(ba[fit_mask], bb[fit_mask])
-            r2 = sin2_fn(m2, ba, bb)
-            r2 = np.where(np.isfinite(r2), r2, thr2)
-            c2 = np.minimum(r2, thr2).sum()
-            if c2 < cost:
-                model, cost, r = m2, c2, r2
-            elif scale == 1.0:
-                break
-        mask = r < thr2
-        best_model, best_cost, best_mask = model, cost, mask
-        needed = _iterations_needed(max(mask.sum() / n, min_inlier_ratio), sample_size, confidence)
-    return best_model, best_mask, done
+    return np.arcsin(np.sqrt(np.clip(epipolar_sin2(E, ba, bb), 0.0, 1.0)))
 
 
 def decompose_essential(E: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -260,7 +168,7 @@ def kabsch(bearings_a: np.ndarray, bearings_b: np.ndarray) -> np.ndarray:
     return np.swapaxes(Vt, -1, -2) @ (S[..., :, None] * np.swapaxes(U, -1, -2))
 
 
-def _rotation_sin2(R, ba, bb):
+def rotation_sin2(R: np.ndarray, ba: np.ndarray, bb: np.ndarray) -> np.ndarray:
     """Squared sine of the angle between R b_a and b_b (1 when they point more than 90° apart)."""
     rb = R @ ba.T  # (..., 3, N)
     bbT = bb.T
@@ -398,10 +306,10 @@ def relative_pose(
 
     # essential model
     if solver == "five-point":
-        R, t, mask = _five_point_ransac(ba, bb, thr, thr2, confidence, max_iterations, seed)
+        R, t, mask = five_point_ransac(ba, bb, thr, thr2, confidence, max_iterations, seed)
         ess_ok = R is not None
     else:
-        E, mask, iters = _ransac(eight_point, _epipolar_sin2, ba, bb, 8, thr2, confidence, max_iterations, rng,
+        E, mask, iters = ransac(eight_point, epipolar_sin2, ba, bb, 8, thr2, confidence, max_iterations, rng,
                                  min_inlier_ratio=min(required / n, 1.0))
         info["essential_iterations"] = iters
         ess_ok = E is not None
@@ -428,8 +336,8 @@ def relative_pose(
 
     # rotation-only model: enough iterations to find one that rivals the essential model
     target = (pure_rotation_ratio * mask.sum() if ess_ok else min_inliers) / n
-    rot_iters = max(_BATCH, int(min(max_iterations, math.ceil(_iterations_needed(min(target, 1.0), 2, confidence)))))
-    Rr, rmask, _ = _ransac(kabsch, _rotation_sin2, ba, bb, 2, thr2, confidence, rot_iters, rng)
+    rot_iters = max(BATCH, int(min(max_iterations, math.ceil(iterations_needed(min(target, 1.0), 2, confidence)))))
+    Rr, rmask, _ = ransac(kabsch, rotation_sin2, ba, bb, 2, thr2, confidence, rot_iters, rng)
     rot_count = int(rmask.sum()) if Rr is not None else 0
     info["rotation_inliers"] = rot_count
 
@@ -443,7 +351,7 @@ def relative_pose(
     if pure:
         for _ in range(3):  # least-squares polish on the inliers
             R_new = kabsch(ba[rmask], bb[rmask])
-            new_mask = _rotation_sin2(R_new, ba, bb) < thr2
+            new_mask = rotation_sin2(R_new, ba, bb) < thr2
             if new_mask.sum() < rot_count:
                 break
             Rr, rmask, rot_count = R_new, new_mask, int(new_mask.sum())
@@ -453,7 +361,8 @@ def relative_pose(
     return _failed(n_all, reason="too few inliers", **info)
 
 
-def _five_point_ransac(ba, bb, thr, thr2, confidence, max_iterations, seed):
+def five_point_ransac(ba: np.ndarray, bb: np.ndarray, thr: float, thr2: float, confidence: float, max_iterations: int,
+                      seed: int) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray]:
     """(R, t, inlier mask) from pycolmap's 5-point LO-RANSAC on the rays, or (None, None, empty mask); the
     inliers are then re-taken with this module's angular residual."""
     options = pycolmap.RANSACOptions()
@@ -485,7 +394,7 @@ def _degenerate_rotation(ba: np.ndarray, bb: np.ndarray) -> bool:
 def _final_inliers(R, t, ba, bb, thr2, thr) -> np.ndarray:
     """Epipolar inliers that are also in front of both rays (or have too little parallax to tell)."""
     E = essential_from_pose(R, t)
-    ok = _epipolar_sin2(E, ba, bb) < thr2
+    ok = epipolar_sin2(E, ba, bb) < thr2
     _, da, db = triangulate_midpoint(ba, bb, R, t)
     front = ((da > 0) & (db > 0)) | (_parallax(R, ba, bb) < thr)
     return ok & front

@@ -47,8 +47,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..sphere import unit_masked
-from .two_view import (RelativePose, _epipolar_sin2, _five_point_ransac, _ransac, _rotation_sin2, eight_point, kabsch,
-                       relative_pose)
+from .ransac import ransac
+from .two_view import (RelativePose, eight_point, epipolar_sin2, five_point_ransac, kabsch, relative_pose,
+                       rotation_sin2)
 
 
 @dataclass
@@ -123,11 +124,11 @@ def chance_inliers(bearings_a: np.ndarray, bearings_b: np.ndarray, max_error_deg
     for trial in range(trials):
         shuffled = bb[rng.permutation(len(bb))]
         if rotation_only:
-            _, mask, _ = _ransac(kabsch, _rotation_sin2, ba, shuffled, 2, thr2, 0.9999, iterations, rng)
+            _, mask, _ = ransac(kabsch, rotation_sin2, ba, shuffled, 2, thr2, 0.9999, iterations, rng)
         elif solver == "five-point":
-            _, _, mask = _five_point_ransac(ba, shuffled, thr, thr2, 0.9999, iterations, seed + trial)
+            _, _, mask = five_point_ransac(ba, shuffled, thr, thr2, 0.9999, iterations, seed + trial)
         else:
-            _, mask, _ = _ransac(eight_point, _epipolar_sin2, ba, shuffled, 8, thr2, 0.9999, iterations, rng)
+            _, mask, _ = ransac(eight_point, epipolar_sin2, ba, shuffled, 8, thr2, 0.9999, iterations, rng)
         best = max(best, int(mask.sum()))
         if stop_at is not None and best >= stop_at:
             break
