@@ -5,7 +5,7 @@ import pytest
 
 from edm_sfm.errors import InputError
 from edm_sfm.geometry import rotation_angle_deg, rotation_from_axis_angle
-from edm_sfm.sfm.gtsam_mapper import parse_scale_from
+from edm_sfm.sfm.metric_scale import parse_scale_from
 from edm_sfm.sfm.rotations import average_rotations, chordal_rotations
 from edm_sfm.sfm.tracks import build_tracks
 from edm_sfm.sfm.translations import mfas_outliers, recover_positions, world_directions

@@ -8,7 +8,8 @@ from edm_sfm.bench import sfm as bench
 from edm_sfm.colmap import write_model
 from edm_sfm.evaluation import evaluate_poses
 from edm_sfm.geometry.poses import camera_center
-from edm_sfm.sfm.gtsam_mapper import GtsamMapperOptions, mean_angular_error_deg, run_gtsam_mapper
+from edm_sfm.sfm.gtsam_mapper import GtsamMapperOptions, run_gtsam_mapper
+from edm_sfm.sfm.model_output import mean_angular_error_deg
 
 SPEC = bench.SceneSpec(layout="hall", num_views=12, seed=1, width=1024, num_points=2500, wrong_pairs=3,
                        outlier_ratio=0.25)
@@ -209,9 +210,9 @@ def test_without_baseline_lengths_the_model_grows_from_the_best_pair(database, m
     """No two pairs share tracks enough to give a length ratio (sparse matches on plain walls): instead of placing
     every image by translation directions alone, the mapper keeps the best-supported pair and poses the others
     against its points, round after round; all images come back accurate."""
-    from edm_sfm.sfm import scales
+    from edm_sfm.sfm import baseline_lengths
 
-    monkeypatch.setattr(scales, "length_ratios", lambda graph, tracks: [])
+    monkeypatch.setattr(baseline_lengths, "length_ratios", lambda graph, tracks: [])
     path, data = database
     rec, stats = run_gtsam_mapper(path, None, GtsamMapperOptions(resection_rounds=8), progress=False)
     assert stats["counts"]["pose_graph"]["positioned_from_lengths"] == 2 and "seed_pair" in stats["counts"]["pose_graph"]

@@ -277,7 +277,7 @@ ACCURATE_ROTATION_DEG = 2.0
 def score(rec: pycolmap.Reconstruction | None, reference: dict[str, Pose]) -> dict:
     """Registered count, accurate count (:data:`ACCURATE_POSITION_M`, :data:`ACCURATE_ROTATION_DEG`), median
     rotation / position error (metres, after a Sim(3) alignment of all registered images), mean angular error."""
-    from edm_sfm.sfm.gtsam_mapper import mean_angular_error_deg
+    from edm_sfm.sfm.model_output import mean_angular_error_deg
 
     est = model_poses(rec)
     ev = evaluate_poses(est, reference)

@@ -8,13 +8,7 @@ bundle adjustment on bearings alternating with re-triangulation, track completio
 resection of the images left out (then the tracks and bundle adjustment again) -> gauge and metric scale ->
 a ``pycolmap.Reconstruction`` (EQUIRECTANGULAR cameras, trivial rigs and frames, points with tracks and colours).
 
-Gauge: the first registered image (smallest id) is the world frame (R = I, centre 0). Scale (``scale_from``):
-- ``None``: the median distance between the centres of the view graph's neighbouring cameras is 1;
-- ``camera-height=H``: the cameras are assumed roughly level (hand-held or tripod 360° cameras), so gravity is
-  the mean of the cameras' down (+y) axes; the floor is a least-squares plane fitted to the densest slab of
-  points below the lowest camera along it; the median camera height above that plane becomes H metres (no
-  floor found: a warning, and the median-baseline scale);
-- ``distance=NAME_A,NAME_B,METRES``: the centres of two named images are METRES apart.
+Gauge and metric scale: :mod:`edm_sfm.sfm.metric_scale`; the model: :mod:`edm_sfm.sfm.model_output`.
 """
 
 from __future__ import annotations
@@ -31,56 +25,23 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from edm_sfm import sphere
 from edm_sfm.colmap.database import ErpDatabase
 from edm_sfm.errors import InputError
-from edm_sfm.geometry.poses import camera_center, pose_from_center
+from edm_sfm.geometry.poses import pose_from_center
 from edm_sfm.geometry.similarity import world_rotation_offset
+from edm_sfm.sfm import baseline_lengths
 from edm_sfm.sfm import rotations as rot
-from edm_sfm.sfm import scales
 from edm_sfm.sfm import translations as trans
 from edm_sfm.sfm.bundle import (HEAVY_TAIL_FRACTION, BundleOptions, bundle_adjust, heavy_tail_fraction,
                                 residual_sigmas, select_tracks)
+from edm_sfm.sfm.metric_scale import apply_gauge, parse_scale_from, scale_factor
+from edm_sfm.sfm.model_output import build_reconstruction, mean_angular_error_deg
 from edm_sfm.sfm.resection import ResectionOptions, resect_missing
 from edm_sfm.sfm.tracks import Poses, Tracks, build_tracks, filter_tracks, triangulate
 from edm_sfm.sfm.view_graph import (ViewGraph, keep_nodes, largest_component, load_view_graph, prune_by_cycles,
                                     solvable_component)
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class ScaleFrom:
-    """How the metric scale is fixed: ``kind`` "baseline" (median neighbour distance = ``value``),
-    "camera-height" (``value`` metres) or "distance" (``names`` ``value`` metres apart)."""
-
-    kind: str = "baseline"
-    value: float = 1.0
-    names: tuple[str, str] | None = None
-
-
-def parse_scale_from(text: str | None) -> ScaleFrom:
-    """``None`` / "" -> median baseline 1; ``camera-height=1.6``; ``distance=a.jpg,b.jpg,2.5``."""
-    if text is None or not str(text).strip():
-        return ScaleFrom()
-    key, sep, value = str(text).strip().partition("=")
-    if not sep:
-        raise InputError(f"--scale-from {text!r}: expected camera-height=METRES or distance=NAME_A,NAME_B,METRES")
-    try:
-        if key == "camera-height":
-            scale = ScaleFrom("camera-height", float(value))
-        elif key == "distance":
-            a, b, metres = value.rsplit(",", 2) if value.count(",") >= 2 else (None, None, value)
-            if not a or not b:
-                raise ValueError("needs NAME_A,NAME_B,METRES")
-            scale = ScaleFrom("distance", float(metres), (a, b))
-        else:
-            raise ValueError(f"unknown kind {key!r} (camera-height or distance)")
-    except ValueError as error:
-        raise InputError(f"--scale-from {text!r}: {error}") from None
-    if not (math.isfinite(scale.value) and scale.value > 0):
-        raise InputError(f"--scale-from {text!r}: the length must be a positive number of metres")
-    return scale
 
 
 @dataclass
@@ -150,77 +111,6 @@ def _poses(rotations: dict[int, np.ndarray], centres: dict[int, np.ndarray]) -> 
     return {i: pose_from_center(rotations[i], centres[i]) for i in centres}
 
 
-def _centres(poses: Poses) -> dict[int, np.ndarray]:
-    return {i: camera_center(R, t) for i, (R, t) in poses.items()}
-
-
-def _down_axis(poses: Poses) -> np.ndarray:
-    """Gravity estimate in the world frame: the mean of the cameras' +y (down) axes."""
-    down = np.mean([R.T @ np.array([0.0, 1.0, 0.0]) for R, _ in poses.values()], axis=0)
-    return down / np.linalg.norm(down)
-
-
-def estimate_camera_height(poses: Poses, points: np.ndarray) -> float | None:
-    """Median camera height above the floor (model units), or None without a floor.
-
-    Candidates: the densest slab (2 % of the camera-to-point spread thick) of the points below every camera
-    along the gravity estimate of :func:`_down_axis`; the floor is the least-squares plane of that slab, refitted
-    twice on the points near it (so a tilt of the gravity estimate does not bias the height).
-    """
-    down = _down_axis(poses)
-    centres = np.array([camera_center(R, t) for R, t in poses.values()])
-    cams = centres @ down
-    pts = points[np.isfinite(points).all(axis=1)]
-    s = pts @ down
-    low = s > np.max(cams)
-    below, s = pts[low], s[low]
-    if len(below) < 20:
-        return None
-    width = 0.02 * (np.percentile(s, 95) - np.median(cams))
-    hist, edges = np.histogram(s, bins=np.arange(np.min(s), np.max(s) + 2 * width, width))
-    k = int(np.argmax(hist))
-    slab = below[(s >= edges[k] - width) & (s <= edges[k + 1] + width)]
-    for _ in range(3):
-        if len(slab) < 10:
-            return None
-        centroid = slab.mean(axis=0)
-        normal = np.linalg.svd(slab - centroid)[2][-1]
-        normal = normal if normal @ down > 0 else -normal
-        near = np.abs((below - centroid) @ normal) < width
-        slab = below[near]
-    return float(np.median((centroid - centres) @ normal))
-
-
-def _scale_factor(scale: ScaleFrom, graph: ViewGraph, poses: Poses, points: np.ndarray, stats: dict) -> float:
-    centres = _centres(poses)
-    if scale.kind == "distance":
-        ids = {name: i for i, name in graph.names.items()}
-        a, b = (ids.get(n) for n in scale.names)
-        if a not in centres or b not in centres:
-            raise InputError(f"--scale-from distance: images {scale.names} are not both registered")
-        return scale.value / float(np.linalg.norm(centres[a] - centres[b]))
-    if scale.kind == "camera-height":
-        height = estimate_camera_height(poses, points)
-        if height is not None and height > 0:
-            stats["camera_height_model_units"] = height
-            return scale.value / height
-        log.warning("no floor found below the cameras: the scale falls back to a median baseline of 1")
-    baselines = [np.linalg.norm(centres[i] - centres[j]) for i, j in graph.edges if i in centres and j in centres]
-    baselines = [b for b in baselines if b > 1e-12]  # pure-rotation neighbours share a centre
-    target = scale.value if scale.kind == "baseline" else 1.0
-    return target / float(np.median(baselines)) if baselines else 1.0
-
-
-def _apply_gauge(poses: Poses, points: np.ndarray, first: int, scale: float) -> tuple[Poses, np.ndarray]:
-    """World = the first camera's frame, lengths times ``scale``."""
-    R0, t0 = poses[first]
-    c0 = camera_center(R0, t0)
-    new_poses = {}
-    for i, (R, t) in poses.items():
-        new_poses[i] = pose_from_center(R @ R0.T, scale * (R0 @ (camera_center(R, t) - c0)))
-    return new_poses, scale * (points - c0) @ R0.T
-
-
 def _register_pure_rotations(graph: ViewGraph, centres: dict[int, np.ndarray], rotations: dict[int, np.ndarray]) -> None:
     """Nodes joined to the model only by pure-rotation edges share their neighbour's centre."""
     changed = True
@@ -233,35 +123,6 @@ def _register_pure_rotations(graph: ViewGraph, centres: dict[int, np.ndarray], r
                 if a in centres and b not in centres and b in rotations:
                     centres[b] = centres[a].copy()
                     changed = True
-
-
-def build_reconstruction(database_path: str | os.PathLike, poses: Poses, tracks: Tracks,
-                         image_dir: str | os.PathLike | None = None) -> pycolmap.Reconstruction:
-    """A pycolmap model with the database's cameras (EQUIRECTANGULAR) and image ids, every keypoint as a
-    point2D, the posed images, and the valid tracks as points3D (coloured from ``image_dir`` if given)."""
-    rec = pycolmap.Reconstruction()
-    with ErpDatabase(database_path) as db:
-        cameras = {int(c.camera_id): c for c in db.db.read_all_cameras()}
-        images = {int(im.image_id): im for im in db.db.read_all_images()}
-        used_cameras = {int(images[i].camera_id) for i in poses}
-        for camera_id in sorted(used_cameras):
-            rec.add_camera_with_trivial_rig(cameras[camera_id])
-        for i in sorted(poses):
-            R, t = poses[i]
-            image = pycolmap.Image(name=images[i].name, keypoints=db.keypoints(i).astype(np.float64),
-                                   camera_id=images[i].camera_id, image_id=i)
-            rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(pycolmap.Rotation3d(R), t))
-    used = tracks.used()
-    order = np.flatnonzero(used)
-    starts = np.searchsorted(tracks.track[order], np.arange(tracks.num_tracks + 1))
-    for p in np.flatnonzero(tracks.valid_tracks()):
-        obs = order[starts[p]:starts[p + 1]]
-        elements = [pycolmap.TrackElement(int(tracks.image[k]), int(tracks.keypoint[k])) for k in obs]
-        rec.add_point3D(tracks.points[p], pycolmap.Track(elements), np.zeros(3, np.uint8))
-    if image_dir is not None and Path(image_dir).is_dir():
-        rec.extract_colors_for_all_images(str(image_dir))
-    rec.update_point_3d_errors()
-    return rec
 
 
 def _drop_weak_images(tracks: Tracks, poses: Poses, minimum: int) -> Poses:
@@ -312,18 +173,18 @@ def _global_poses(database_path: Path, options: GtsamMapperOptions,
 
 
 def _scaled_pose_graph(graph: ViewGraph, tracks: Tracks, poses: Poses, loss: str) -> tuple[Poses, dict]:
-    """Baseline lengths from the tracks (:mod:`edm_sfm.sfm.scales`), centres solved from them, then the robust
+    """Baseline lengths from the tracks (:mod:`edm_sfm.sfm.baseline_lengths`), centres solved from them, then the robust
     pose graph on those lengths. Images the lengths do not reach are left out (their tracks deactivated) for
     resection to pose against the 3D points: their translation-averaging centres rest on directions alone, and
     on the empty-home tours those were the ones placed metres off. Where the lengths reach fewer than 3 images,
     the best-supported pair alone starts the model (:func:`_seed_pair`) and resection grows it."""
-    lengths = scales.solve_lengths(scales.length_ratios(graph, tracks))
+    lengths = baseline_lengths.solve_lengths(baseline_lengths.length_ratios(graph, tracks))
     stats = {"edges_with_length": len(lengths)}
     rotations = {i: p[0] for i, p in poses.items()}
     centres = {}
     if lengths:
         degree = Counter(n for e in lengths for n in e)  # the centres are solved from the best-connected image
-        centres = scales.centres_from_lengths(graph, rotations, lengths, degree.most_common(1)[0][0])
+        centres = baseline_lengths.centres_from_lengths(graph, rotations, lengths, degree.most_common(1)[0][0])
         centres = {n: c for n, c in centres.items() if n in poses}
     if len(centres) >= 3:
         rotations, centres = trans.pose_graph(graph, {n: rotations[n] for n in centres}, centres, lengths,
@@ -480,8 +341,8 @@ def run_gtsam_mapper(database_path: str | os.PathLike, image_dir: str | os.PathL
         return None, {**stages.stats(), "registered": 0, "images": images, "reason": stages.reason}
 
     scale_stats: dict = {"kind": scale.kind, "value": scale.value}
-    factor = _scale_factor(scale, graph, poses, tracks.points, scale_stats)
-    poses, tracks.points = _apply_gauge(poses, tracks.points, min(poses), factor)
+    factor = scale_factor(scale, graph, poses, tracks.points, scale_stats)
+    poses, tracks.points = apply_gauge(poses, tracks.points, min(poses), factor)
     scale_stats["factor"] = factor
     reconstruction = build_reconstruction(database_path, poses, tracks, image_dir)
     stages.done("output", points3D=reconstruction.num_points3D(),
@@ -490,22 +351,3 @@ def run_gtsam_mapper(database_path: str | os.PathLike, image_dir: str | os.PathL
                             "points3D": reconstruction.num_points3D(), "scale": scale_stats,
                             "bundle_rounds": stages.rounds, "bundle_loss": stages.loss,
                             "mean_angular_error_deg": mean_angular_error_deg(reconstruction)}
-
-
-def mean_angular_error_deg(reconstruction: pycolmap.Reconstruction) -> float:
-    """Mean angle (degrees) between each observation's ray and the direction to its point3D."""
-    errors = []
-    for image in reconstruction.images.values():
-        if not image.has_pose:
-            continue
-        cam = reconstruction.cameras[image.camera_id]
-        pose = image.cam_from_world()
-        obs = [(p2.xy, reconstruction.points3D[p2.point3D_id].xyz) for p2 in image.points2D if p2.has_point3D()]
-        if not obs:
-            continue
-        uv = np.array([o[0] for o in obs])
-        xyz = np.array([o[1] for o in obs])
-        cam_pts = xyz @ np.asarray(pose.rotation.matrix()).T + np.asarray(pose.translation)
-        rays = sphere.pixel_to_bearing(uv, cam.width, cam.height)
-        errors.append(np.degrees(sphere.angle_between(rays, cam_pts)))
-    return float(np.mean(np.concatenate(errors))) if errors else float("nan")

@@ -29,6 +29,7 @@ from ..images import ImageInfo, load_mask, mask_lookup, nadir_mask, read_rgb, sc
 from ..masking import CameraFixedMask, detect_camera_fixed
 from ..matching import load_matcher, select_pairs
 from ..matching.base import FeatureMatcher, Features, Matcher, Matches, verify_pair
+from .metric_scale import parse_scale_from
 from .resume import OutLock, check_out_dir, matching_settings, reconcile
 
 log = logging.getLogger(__name__)
@@ -321,8 +322,6 @@ def check_options(options: ReconstructOptions) -> None:
     if weights is not None and not Path(weights).is_file():
         raise InputError(f"--weights {weights}: no such file")
     if options.scale_from is not None:
-        from .gtsam_mapper import parse_scale_from
-
         parse_scale_from(options.scale_from)  # bad text fails before any matching
 
 
@@ -341,8 +340,6 @@ def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions
     if len(infos) < 2:
         raise InputError(f"{images}: one panorama ({infos[0].name}); a reconstruction needs at least two")
     if options.scale_from is not None:
-        from .gtsam_mapper import parse_scale_from
-
         missing = [n for n in parse_scale_from(options.scale_from).names or () if n not in {i.name for i in infos}]
         if missing:
             raise InputError(f"--scale-from {options.scale_from}: no panorama {missing[0]} in {images}")

@@ -1,4 +1,4 @@
-"""Baseline lengths from shared tracks (edm_sfm.sfm.scales) on a synthetic database of a walk."""
+"""Baseline lengths from shared tracks (edm_sfm.sfm.baseline_lengths) on a synthetic database of a walk."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ import pytest
 from edm_sfm.bench.sfm import SceneSpec, make_database
 from edm_sfm.evaluation import position_errors
 from edm_sfm.geometry.poses import camera_center
-from edm_sfm.sfm import scales
+from edm_sfm.sfm import baseline_lengths
 from edm_sfm.sfm.tracks import build_tracks
 from edm_sfm.sfm.view_graph import load_view_graph
 
@@ -24,7 +24,7 @@ def test_lengths_from_tracks_match_the_true_baselines(hall):
     """Every length up to one scale, to about 1 % (keypoints with 0.5 px noise and 20 % outlier matches)."""
     graph, truth = hall
     tracks, _ = build_tracks(graph)
-    lengths = scales.solve_lengths(scales.length_ratios(graph, tracks))
+    lengths = baseline_lengths.solve_lengths(baseline_lengths.length_ratios(graph, tracks))
     baseline = {e: np.linalg.norm(camera_center(*truth[e[0]]) - camera_center(*truth[e[1]])) for e in lengths}
     ratio = np.array([lengths[e] / baseline[e] for e in lengths])
     assert len(lengths) >= 0.9 * sum(e.has_baseline for e in graph.edges.values())
@@ -36,11 +36,12 @@ def test_centres_from_lengths_with_true_rotations(hall):
     loop is 10 m long), also when a few of the ratios are 3x wrong (the robust solve votes them down)."""
     graph, truth = hall
     tracks, _ = build_tracks(graph)
-    ratios = scales.length_ratios(graph, tracks)
+    ratios = baseline_lengths.length_ratios(graph, tracks)
     corrupted = [(e, f, r + np.log(3.0) if k % 10 == 0 else r, n) for k, (e, f, r, n) in enumerate(ratios)]
     rotations = {i: p[0] for i, p in truth.items()}
     for rs in (ratios, corrupted):
-        centres = scales.centres_from_lengths(graph, rotations, scales.solve_lengths(rs), min(truth))
+        lengths = baseline_lengths.solve_lengths(rs)
+        centres = baseline_lengths.centres_from_lengths(graph, rotations, lengths, min(truth))
         ids = sorted(centres)
         assert len(ids) == len(truth)
         errors = position_errors(np.array([centres[i] for i in ids]), np.array([camera_center(*truth[i]) for i in ids]))
