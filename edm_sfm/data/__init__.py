@@ -2,7 +2,9 @@
 
 * :mod:`~edm_sfm.data.mesh`, :mod:`~edm_sfm.data.render`, :mod:`~edm_sfm.data.sample` - meshes and scenes, the
   ray-cast ERP renderer, the bundled sample; :mod:`~edm_sfm.data.pose_files` - true poses as files;
-* :mod:`~edm_sfm.data.layouts` - procedural floor plans, furniture, lights, walk-through trajectories;
+* :mod:`~edm_sfm.data.scenes` - generated scenes: :mod:`~edm_sfm.data.layouts` (procedural floor plans,
+  walk-through trajectories), :mod:`~edm_sfm.data.interiors` (surfaces, furniture, lights),
+  :mod:`~edm_sfm.data.empty_home` (the empty-home finish);
 * :mod:`~edm_sfm.data.generate` - dataset folders (images, depth, sparse, pairs.txt, scene.ply);
 * :mod:`~edm_sfm.data.correspondence` - ``gt_warp`` and ``overlap`` from depth and poses;
 * :mod:`~edm_sfm.data.dataset` - ``PairDataset`` (torch) with the azimuth-roll augmentation;

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from edm_sfm.data import cc0
+from edm_sfm.data import cc0, interiors
 from edm_sfm.data import layouts as lay
 from edm_sfm.data import textures as tx
 from edm_sfm.data.mesh import Mesh, SceneBuilder, box, face_axes
@@ -25,10 +25,10 @@ FLOOR_TEXELS_PER_M = 256.0  # procedural floors: a 2048-wide ERP pixel spans ~5 
 
 
 def _texels(size_m: tuple[float, float]) -> tuple[int, int]:
-    return tx.texels(size_m, lay.DATA_TEXELS_PER_M)
+    return tx.texels(size_m, interiors.DATA_TEXELS_PER_M)
 
 
-def palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_rooms: int) -> lay.Palette:
+def palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_rooms: int) -> interiors.Palette:
     """Materials: one white paint for all walls (a slight tint per room), white ceilings, a floor per room,
     white or dark trim, the bright window exterior."""
     wall_base = WHITES[int(rng.integers(len(WHITES)))]
@@ -44,7 +44,7 @@ def palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_r
     exterior = tx.random_crop(tx.photo(pool.colour[int(rng.integers(len(pool.colour)))]), _texels((1.2, 1.2)), rng)
     bright = np.clip(0.92 + 0.12 * exterior.astype(np.float32) / 255.0, 0.0, 1.0)  # blown-out daylight
     window = b.material("window_exterior", tx.to_uint8(bright), (1.2, 1.2), emissive=True)
-    return lay.Palette(walls=walls, floor=floors, ceiling=ceilings, frame=paint("trim", trim, 0.004),
+    return interiors.Palette(walls=walls, floor=floors, ceiling=ceilings, frame=paint("trim", trim, 0.004),
                        dark=paint("dark", (0.12, 0.11, 0.10), 0.01),
                        lamp=b.material("lamp", tx.paint((16, 16), (1.0, 0.98, 0.92), rng, 0.0), (0.6, 0.6),
                                        emissive=True),
@@ -137,7 +137,7 @@ def closed_door(b: SceneBuilder, run: tuple, start: float, width: float, height:
 
 
 def window(b: SceneBuilder, run: tuple, start: float, width: float, sill: float, top: float,
-           pal: lay.Palette) -> None:
+           pal: interiors.Palette) -> None:
     """A window on a wall run: frame, bright exterior pane, a mullion when wide."""
     axis, line, _, _, n, _ = run
     b.add(_along_box(axis, line, (0.0, n * 0.02), (start - 0.06, start + width + 0.06), (-top - 0.06, -sill + 0.06),
@@ -228,8 +228,8 @@ def build(b: SceneBuilder, plan: lay.Plan, pool: tx.TexturePool, rng: np.random.
     n_rooms = len(set(plan.room_of))
     pal = palette(b, rng, pool, n_rooms)
     shifts = [tuple(rng.uniform(0, 3, 2)) for _ in plan.heights]
-    runs = lay.shell(b, plan, pal, rng, shifts)
-    lay.door_frames(b, plan, pal)
+    runs = interiors.shell(b, plan, pal, rng, shifts)
+    interiors.door_frames(b, plan, pal)
     baseboards(b, runs, pal.frame if rng.random() < 0.6 else pal.dark, rng)
     door_rgb = WHITES[int(rng.integers(len(WHITES)))] if rng.random() < 0.75 else (0.45, 0.32, 0.22)
     leaf = b.material("door_leaf", _door_texture(_texels((0.9, 2.1)), door_rgb, rng, int(rng.choice([1, 2, 4]))),
@@ -259,5 +259,5 @@ def build(b: SceneBuilder, plan: lay.Plan, pool: tx.TexturePool, rng: np.random.
             start = float(rng.uniform(s + 0.15, e - 0.15 - width))
             closed_door(b, run, start, width, float(min(height - 0.2, rng.uniform(2.0, 2.1))), pal.frame, leaf, knob)
     blocked = door_leaves(b, plan, leaf, rng)
-    lay.lamps(b, plan, pal, rng)
+    interiors.lamps(b, plan, pal, rng)
     return blocked

@@ -55,7 +55,7 @@ class SynthConfig:
     occlusion: float = 0.5
     photometric: bool = True
     tripod_probability: float = 0.3
-    finish: str = "mixed"  # "mixed" | "textureless" | "empty-home" (see layouts.FINISHES)
+    finish: str = "mixed"  # "mixed" | "textureless" | "empty-home" (see scenes.FINISHES)
     tripod: bool = True  # False: no tripod in any view (empty-home: the capture's tripod; others: the random disc)
     version: int = FORMAT_VERSION
 
