@@ -6,8 +6,8 @@ faces; ``ring12``: four yaws at pitches -45°, 0°, 45°, 90° views, as COLMAP'
 each posed as ``view_from_world = view_from_pano @ pano_from_world``. Formats:
 
 - ``colmap-pinhole``: ``DEST/images/<stem>__<view>.jpg`` and ``DEST/sparse/0`` (PINHOLE cameras, one per
-  view direction, in one rig: each panorama is a frame of it), the 3D points with their observations reprojected into the views
-  where they fall; ``DEST/masks/`` when the map masked a tripod (COLMAP style, 0 = ignore);
+  view direction, in one rig: each panorama is a frame of it), the 3D points with their observations reprojected into
+  the views where they fall; ``DEST/masks/`` when the map masked a tripod (COLMAP style, 0 = ignore);
 - ``nerfstudio``: the same views and ``DEST/transforms.json`` (camera-to-world in OpenGL axes: x right, y up,
   z back; ``fl_x fl_y cx cy w h`` per frame) with ``ply_file_path`` pointing at the points;
 - ``cubemap``: ``DEST/cubemaps/<panorama>/<face>.jpg`` (six 90° faces) and ``DEST/cubemaps.json`` (each

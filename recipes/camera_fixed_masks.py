@@ -4,7 +4,8 @@
 
 Each CAPTURE_DIR is a folder of panoramas (or a data-engine scene folder with images/). With ``--tripod``
 a camera-fixed tripod (edm_sfm.data.camera_fixed) is composited onto every panorama, its brightness
-following a random exposure gain (x0.7-1.4) per panorama (``--detail``: with a fixed texture, so SIFT matches it). Prints, per capture, the false mask fraction
+following a random exposure gain (x0.7-1.4) per panorama (``--detail``: with a fixed texture, so SIFT matches it).
+Prints, per capture, the false mask fraction
 (masked area outside the tripod / area outside it) and the missed fraction (tripod area not masked), in
 pixels and in solid angle, and the detection time.
 """

@@ -58,7 +58,8 @@ def test_ground_truth_matcher_gives_the_true_warp(tmp_path):
 
 def test_dense_bench_on_a_data_engine_scene_with_the_oracle(tmp_path):
     """`bench dense --scene DIR --matcher oracle`: a generated room on its true poses is reconstructed
-    exactly where it is reconstructed (4 views at 256x128 cover a fraction); a folder that is not a scene is a clear error."""
+    exactly where it is reconstructed (4 views at 256x128 cover a fraction); a folder that is not a scene is a clear
+    error."""
     import pytest
 
     from edm_sfm.bench.dense import run_scene_bench

@@ -83,8 +83,8 @@ def test_help_teaches():
 
 
 def test_bad_option_exits_2_before_work(sample, tmp_path):
-    result = edm_sfm("reconstruct", sample["out_dir"] / "images", tmp_path / "out", "--matcher", "sift", "--mapper", "gtsam",
-                     "--scale-from", "camera-height=tall", check_rc=2)
+    result = edm_sfm("reconstruct", sample["out_dir"] / "images", tmp_path / "out", "--matcher", "sift",
+                     "--mapper", "gtsam", "--scale-from", "camera-height=tall", check_rc=2)
     assert result.stderr.startswith("edm-sfm: error: ") and "Traceback" not in result.stderr
     assert not (tmp_path / "out").exists()
 

@@ -28,7 +28,8 @@ class RollRelease(torch.nn.Module):
         return x
 
     @torch.jit.export
-    def match(self, A: torch.Tensor, B: torch.Tensor, device: torch.device, DK_erp: bool = True) -> Tuple[torch.Tensor, torch.Tensor]:
+    def match(self, A: torch.Tensor, B: torch.Tensor, device: torch.device,
+              DK_erp: bool = True) -> Tuple[torch.Tensor, torch.Tensor]:
         h, w = A.shape[-2], A.shape[-1]
         x = (torch.arange(w, dtype=torch.float32) + 0.5) * (2.0 / w) - 1.0
         y = (torch.arange(h, dtype=torch.float32) + 0.5) * (2.0 / h) - 1.0
@@ -83,7 +84,8 @@ def test_sparse_matches_are_refined_to_the_photometric_peak(release):
     blank = np.full_like(a, 90)
     unrefined = matcher.match(blank, blank)
     assert len(unrefined) == 1000
-    assert np.allclose(np.abs(wrap_difference(unrefined.points_b[:, 0] - unrefined.points_a[:, 0], 1280)), 160, atol=1e-2)
+    assert np.allclose(np.abs(wrap_difference(unrefined.points_b[:, 0] - unrefined.points_a[:, 0], 1280)), 160,
+                       atol=1e-2)
 
 
 def test_official_adapter_dense_mode(release):

@@ -145,7 +145,8 @@ def test_pure_rotation(noise_deg):
     assert rotation_angle_deg(R, pose.rotation) < 0.1
     assert np.array_equal(pose.translation, np.zeros(3))
     # rotation residuals are 2-D: with sigma = 0.15° per axis and bearing, ~94 % fall below 0.5°
-    assert np.mean(pose.inliers[inlier]) > (0.9 if noise_deg > 0.1 else 0.97) and np.sum(pose.inliers & ~inlier) < 0.01 * np.sum(~inlier)
+    assert (np.mean(pose.inliers[inlier]) > (0.9 if noise_deg > 0.1 else 0.97)
+            and np.sum(pose.inliers & ~inlier) < 0.01 * np.sum(~inlier))
 
 
 def _assert_failed(pose: RelativePose, n: int):
@@ -300,7 +301,8 @@ def test_metric_helpers():
     R = rotation_from_axis_angle(np.array([0.0, 0.0, math.radians(30.0)]))
     assert rotation_angle_deg(np.eye(3), R) == pytest.approx(30.0)
     assert rotation_angle_deg(R, R) == pytest.approx(0.0, abs=1e-9)
-    assert rotation_angle_deg(np.eye(3), rotation_from_axis_angle(np.array([math.pi, 0.0, 0.0]))) == pytest.approx(180.0)
+    assert rotation_angle_deg(np.eye(3),
+                              rotation_from_axis_angle(np.array([math.pi, 0.0, 0.0]))) == pytest.approx(180.0)
     small = rotation_from_axis_angle(np.array([1e-7, 0.0, 0.0]))
     assert rotation_angle_deg(np.eye(3), small) == pytest.approx(math.degrees(1e-7), rel=1e-6)
     assert direction_angle_deg([1, 0, 0], [0, 2, 0]) == pytest.approx(90.0)

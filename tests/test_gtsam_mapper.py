@@ -66,7 +66,8 @@ def test_heavy_tailed_matches_get_the_cauchy_final_bundle_adjustment(database, t
 def test_wrong_pairs_are_pruned(mapped):
     _, stats, data = mapped
     assert data["counts"]["wrong_pairs"] == 3
-    removed = stats["counts"]["view_graph"]["cycle_outliers"] + stats["counts"]["rotations"]["removed_rotation_outliers"]
+    removed = (stats["counts"]["view_graph"]["cycle_outliers"]
+               + stats["counts"]["rotations"]["removed_rotation_outliers"])
     assert removed >= 3
 
 
@@ -215,7 +216,8 @@ def test_without_baseline_lengths_the_model_grows_from_the_best_pair(database, m
     monkeypatch.setattr(baseline_lengths, "length_ratios", lambda graph, tracks: [])
     path, data = database
     rec, stats = run_gtsam_mapper(path, None, GtsamMapperOptions(resection_rounds=8), progress=False)
-    assert stats["counts"]["pose_graph"]["positioned_from_lengths"] == 2 and "seed_pair" in stats["counts"]["pose_graph"]
+    assert (stats["counts"]["pose_graph"]["positioned_from_lengths"] == 2
+            and "seed_pair" in stats["counts"]["pose_graph"])
     assert rec is not None and rec.num_reg_images() == SPEC.num_views
     ev = evaluate_poses(bench.model_poses(rec), data["poses"])
     assert ev["max_position_error"] < 0.05 and ev["median_rotation_error_deg"] < 0.2

@@ -78,7 +78,8 @@ def test_cube_view_pixels_map_to_the_right_erp_pixels():
         assert np.abs(colour_view - (direction + 1.0) * 127.5).max() < 6.0  # a few grey levels of resampling
     back, down = cube_views(erp)[2], cube_views(erp)[5]
     centre = np.array([[back.image.shape[1] / 2, back.image.shape[0] / 2]])
-    assert min(back.to_erp_pixels(centre, width, height)[0, 0], width - back.to_erp_pixels(centre, width, height)[0, 0]) < 1e-6
+    assert min(back.to_erp_pixels(centre, width, height)[0, 0],
+               width - back.to_erp_pixels(centre, width, height)[0, 0]) < 1e-6
     assert abs(down.to_erp_pixels(centre, width, height)[0, 1] - height) < 1e-6  # the nadir
 
 

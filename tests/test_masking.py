@@ -130,7 +130,8 @@ def test_reconstruct_masks_by_default_and_reports_the_extent(synthetic_capture, 
     assert report["options"]["auto_mask"] is True and "mask_detection" in report["timings_s"]
 
     # (colmap: on this database the gtsam mapper's bundle adjustment stops with gtsam's "unknown exception")
-    edm_sfm("reconstruct", images, tmp_path / "off", "--matcher", "sift", "--no-auto-mask", "--mapper", "colmap-incremental", "-q")
+    edm_sfm("reconstruct", images, tmp_path / "off", "--matcher", "sift", "--no-auto-mask",
+            "--mapper", "colmap-incremental", "-q")
     off = json.loads((tmp_path / "off" / "report.json").read_text())
     assert off["mask"]["camera_fixed"] is False and off["mask"]["file"] is None
     assert off["options"]["auto_mask"] is False and not (tmp_path / "off" / "masks").exists()

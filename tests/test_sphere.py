@@ -1,4 +1,5 @@
-"""The ERP convention (edm_sfm.sphere, the README's "The convention") against pycolmap's EQUIRECTANGULAR camera, and image resampling."""
+"""The ERP convention (edm_sfm.sphere, the README's "The convention") against pycolmap's EQUIRECTANGULAR camera, and
+image resampling."""
 
 import math
 

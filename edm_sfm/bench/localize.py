@@ -6,7 +6,8 @@ pairs, so nothing about it leaks into the map, and the mapper runs again), the q
 (:func:`edm_sfm.sfm.localize.localize`), and its pose is compared with the truth after aligning the map to the
 truth (robust least-squares Sim(3) of the map's camera centres). *Right* = within 10 cm and 2°. The 1-sigma
 position uncertainty (a root-mean-square radius), scaled into metres by the alignment, should cover the true
-error twice over for most queries: ``covered_2sigma`` is that fraction. Unrelated queries (other scenes, real rooms) must not be localised.
+error twice over for most queries: ``covered_2sigma`` is that fraction. Unrelated queries (other scenes, real rooms)
+must not be localised.
 """
 
 from __future__ import annotations

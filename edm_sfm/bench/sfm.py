@@ -153,7 +153,8 @@ def make_database(path: str | Path, spec: SceneSpec) -> dict:
     for k, (R, t) in enumerate(poses):
         ids = np.flatnonzero(visible[k])
         distractors = rng.uniform((0, 0), (width, height), (int(0.2 * len(ids)) + 20, 2))
-        keypoints.append(np.vstack([_project(R, t, points[ids], width, spec.pixel_noise, spec.noise, rng), distractors]))
+        keypoints.append(np.vstack([_project(R, t, points[ids], width, spec.pixel_noise, spec.noise, rng),
+                                    distractors]))
         lookup = np.full(len(points), -1)
         lookup[ids] = np.arange(len(ids))
         index.append(lookup)
@@ -175,7 +176,8 @@ def make_database(path: str | Path, spec: SceneSpec) -> dict:
     for n in rng.permutation(len(far))[: spec.wrong_pairs]:
         i, j = far[n]
         if spec.wrong_kind == "symmetric":
-            pair_matches[(i, j)] = _symmetric_matches(keypoints, points, visible, index, poses, centres, i, j, spec, rng)
+            pair_matches[(i, j)] = _symmetric_matches(keypoints, points, visible, index, poses, centres,
+                                                      i, j, spec, rng)
         else:
             pair_matches[(i, j)] = _wrong_matches(keypoints, i, j, width, rng)
         counts["wrong_pairs"] += 1

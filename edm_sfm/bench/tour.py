@@ -88,7 +88,8 @@ def format_table(scenes: list[dict]) -> str:
         for row in s["rows"]:
             ok = f"{row['pairs']['ok']}/{row['pairs']['selected']}"
             for mapper, r in row["mappers"].items():
-                lines.append(f"{s['scene']:<12}{row['matcher']:<8}{ok:>9}  {mapper:<20}{r['registered']:>3}/{r['images']:<3}"
+                lines.append(f"{s['scene']:<12}{row['matcher']:<8}{ok:>9}  {mapper:<20}"
+                             f"{r['registered']:>3}/{r['images']:<3}"
                              f"{r['accurate']:>5}{r['median_rotation_error_deg']:>9.3f}{r['median_position_error_m']:>9.4f}"
                              f"{r['seconds']['total']:>8.2f}")
     return "\n".join(lines)

@@ -3,9 +3,9 @@ project's two-view solver (:func:`edm_sfm.geometry.relative_pose`),
 error = max(rotation angle, translation-direction angle folded to [0, 90]), failures 90°, AUC@5/10/20.
 
 ``edm-sfm bench two-view DATASET [--matcher sift edm ...] [--weights W] [--official model.pt] [--json]``.
-A DATASET is one scene folder or a root of scene folders (the data engine's layout). A scene holds ``images/``, its true cam_from_world poses
-(``poses.json`` as ``make_sample`` writes, or a ``sparse/`` COLMAP model), optionally ``depth/*.npy`` and
-``pairs.txt`` (see :func:`load_pairs`).
+A DATASET is one scene folder or a root of scene folders (the data engine's layout). A scene holds ``images/``, its
+true cam_from_world poses (``poses.json`` as ``make_sample`` writes, or a ``sparse/`` COLMAP model), optionally
+``depth/*.npy`` and ``pairs.txt`` (see :func:`load_pairs`).
 """
 
 from __future__ import annotations
@@ -55,7 +55,8 @@ def pose_error_deg(rotation: np.ndarray, translation: np.ndarray, rotation_gt: n
     return float(min(max(err_r, min(err_t, 180.0 - err_t)), FAILURE_DEG))
 
 
-def relative_gt(pose_a: tuple[np.ndarray, np.ndarray], pose_b: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def relative_gt(pose_a: tuple[np.ndarray, np.ndarray],
+                pose_b: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """cam_b_from_cam_a (R, t) of two cam_from_world poses."""
     (ra, ta), (rb, tb) = pose_a, pose_b
     rotation = rb @ ra.T
@@ -78,7 +79,8 @@ def _poses(scene: Path) -> dict:
 def _scenes(dataset: Path) -> list[Path]:
     if (dataset / "poses.json").exists() or (dataset / "pairs.txt").exists():
         return [dataset]
-    scenes = sorted(p for p in dataset.iterdir() if p.is_dir() and (p / "pairs.txt").exists()) if dataset.is_dir() else []
+    scenes = (sorted(p for p in dataset.iterdir() if p.is_dir() and (p / "pairs.txt").exists())
+              if dataset.is_dir() else [])
     if not scenes:
         raise InputError(f"{dataset}: not a dataset (images/ with poses.json or pairs.txt, or scene folders)")
     return scenes
@@ -237,7 +239,8 @@ def _build_one(name: str, options: dict, weights: str | None, device: str):
     if name in ("edm", "edm-raw"):  # edm-raw: without the photometric refinement of the matches
         from ..matching.edm import load_edm_matcher
 
-        return load_edm_matcher(weights, **{"device": device, **({"refine": 0} if name == "edm-raw" else {}), **options})
+        return load_edm_matcher(weights,
+                                **{"device": device, **({"refine": 0} if name == "edm-raw" else {}), **options})
     if {"aliked", "disk"} & set(name.split("+")):  # a learned detector, alone or in a union
         return load_matcher(name, **{"device": device, **options})
     return load_matcher(name, **options)

@@ -38,12 +38,14 @@ def _add_two_view(benches: argparse._SubParsersAction) -> None:
                            help="relative-pose AUC@5/10/20 of matchers on a dataset",
                            description=describe(two_view.__doc__))
     p.add_argument("dataset", type=Path, help="a scene folder or a root of scene folders")
-    p.add_argument("--matcher", nargs="+", default=["sift"], help="matchers to compare: sift, edm, edm-raw (EDM without "
-                   "its photometric match refinement), aliked / disk (ALIKED / DISK + LightGlue); "
+    p.add_argument("--matcher", nargs="+", default=["sift"], help="matchers to compare: sift, edm, edm-raw "
+                   "(EDM without its photometric match refinement), aliked / disk (ALIKED / DISK + LightGlue); "
                    "options as NAME:KEY=VALUE,... "
                    "e.g. aliked:projection=cube (default: sift)")
-    p.add_argument("--weights", default=None, help="EDM weights for --matcher edm (safetensors, or a TorchScript release)")
-    p.add_argument("--official", default=None, metavar="MODEL_PT", help="also benchmark the authors' TorchScript release")
+    p.add_argument("--weights", default=None,
+                   help="EDM weights for --matcher edm (safetensors, or a TorchScript release)")
+    p.add_argument("--official", default=None, metavar="MODEL_PT",
+                   help="also benchmark the authors' TorchScript release")
     p.add_argument("--device", default="auto")
     p.add_argument("--window", type=int, default=2, help="without pairs.txt: pairs at most this far apart (default 2)")
     p.add_argument("--min-overlap", type=float, default=0.3, help="minimum GT overlap of a pair (default 0.3)")
@@ -137,7 +139,8 @@ def _add_dense(benches: argparse._SubParsersAction) -> None:
     p = benches.add_parser("dense", parents=[common_parser()],
                            help="dense cloud accuracy / completeness on the sample or a data-engine scene",
                            description=describe(dense.__doc__))
-    p.add_argument("--work", type=Path, default=Path("edm-sfm-bench-dense"), help="working folder (default %(default)s)")
+    p.add_argument("--work", type=Path, default=Path("edm-sfm-bench-dense"),
+                   help="working folder (default %(default)s)")
     p.add_argument("--weights", type=Path, default=None, help="EDM weights (default: the shipped ones)")
     p.add_argument("--matcher", choices=("edm", "oracle"), default="edm",
                    help="oracle: the true correspondences instead of EDM, the dense stage's own ceiling "
@@ -219,8 +222,8 @@ def _add_sift(benches: argparse._SubParsersAction) -> None:
 
     p = benches.add_parser("sift", parents=[common_parser()],
                            help="our SIFT pipeline against COLMAP's own SIFT on the same panoramas",
-                           description=describe(sift.__doc__) + " " + describe(sift.__doc__, 1) + " Set OMP_NUM_THREADS to "
-                           "--threads for numpy's share of ours.")
+                           description=describe(sift.__doc__) + " " + describe(sift.__doc__, 1) + " Set "
+                           "OMP_NUM_THREADS to --threads for numpy's share of ours.")
     p.add_argument("images", type=Path, help="a folder of ERP panoramas, or a scene folder (images/, sparse/)")
     p.add_argument("--work", type=Path, required=True,
                    help="folder for the two sides: WORK/ours/ and WORK/colmap/ are emptied first")

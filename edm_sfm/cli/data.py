@@ -50,7 +50,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="render threads (default: CPU count)")
     p.set_defaults(func=_cmd_synth)
 
-    p = sub.add_parser("pairs", parents=[common_parser()], help="list the pairs of a dataset with overlap >= a threshold",
+    p = sub.add_parser("pairs", parents=[common_parser()],
+                       help="list the pairs of a dataset with overlap >= a threshold",
                        description="Read every scene's pairs.txt (or compute it from depth and poses where missing) "
                        "and print the pairs with overlap >= --min-overlap and a histogram of all overlaps.")
     p.add_argument("dataset", type=Path, help="dataset folder (scene folders) or one scene folder")
@@ -77,15 +78,17 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("out", type=Path, help="output dataset folder")
     p.set_defaults(func=_cmd_replica)
 
-    p = sub.add_parser("rotations", parents=[common_parser()], help="rotation pairs of real panoramas (exact ground truth)",
+    p = sub.add_parser("rotations", parents=[common_parser()],
+                       help="rotation pairs of real panoramas (exact ground truth)",
                        description="For every panorama in SRC, write a scene folder OUT/NAME with it and turned copies "
-                       "(any yaw, pitch and roll up to --max-tilt), each with its own exposure, white balance, noise and "
-                       "JPEG, poses.json and pairs.txt: matching under real appearance with exact ground truth (no "
-                       "parallax: bench two-view scores these pairs by their rotation error).")
+                       "(any yaw, pitch and roll up to --max-tilt), each with its own exposure, white balance, noise "
+                       "and JPEG, poses.json and pairs.txt: matching under real appearance with exact ground truth "
+                       "(no parallax: bench two-view scores these pairs by their rotation error).")
     p.add_argument("src", type=Path, help="folder of ERP panoramas")
     p.add_argument("out", type=Path, help="output dataset folder")
     p.add_argument("--copies", type=int, default=3, help="turned copies per panorama (default %(default)s)")
-    p.add_argument("--max-tilt", type=float, default=30.0, metavar="DEG", help="pitch and roll limit (default %(default)s)")
+    p.add_argument("--max-tilt", type=float, default=30.0, metavar="DEG",
+                   help="pitch and roll limit (default %(default)s)")
     p.add_argument("--max-size", type=int, default=1024, metavar="PX", help="width of the scenes (default %(default)s)")
     p.add_argument("--capture", action="store_true",
                    help="see every view through one 360° camera: a tripod fixed at the nadir, vignetting, the lens "
@@ -144,7 +147,8 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     for _, meta in synthesize(args.out, args.scenes, config, progress=not getattr(args, "quiet", False),
                               threads=args.threads):
         made, skipped = made + (meta is not None), skipped + (meta is None)
-    _say(args, f"{made} scenes rendered, {skipped} already complete, {time.perf_counter() - started:.1f} s -> {args.out}")
+    _say(args, f"{made} scenes rendered, {skipped} already complete, "
+               f"{time.perf_counter() - started:.1f} s -> {args.out}")
     return 0
 
 
@@ -165,7 +169,8 @@ def _scenes(dataset: Path) -> list[Path]:
         raise InputError(f"dataset folder {dataset} does not exist")
     if (dataset / "sparse").is_dir():
         return [dataset]
-    scenes = sorted(p for p in dataset.iterdir() if p.is_dir() and (p / "sparse").is_dir() and not p.name.startswith("."))
+    scenes = sorted(p for p in dataset.iterdir()
+                    if p.is_dir() and (p / "sparse").is_dir() and not p.name.startswith("."))
     if not scenes:
         raise InputError(f"{dataset} holds no scene folders (with sparse/, depth/, images/)")
     return scenes

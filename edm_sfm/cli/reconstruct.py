@@ -90,7 +90,8 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     report = reconstruct(args.images, args.out, options, progress=not args.quiet, overwrite=args.overwrite)
     if not report["registered"]:
         pairs = report["pairs"]
-        print(f"edm-sfm: no model: {report.get('no_model_reason', 'no panorama registered')} ({pairs['ok'] + pairs['pure_rotation']} of "
+        print(f"edm-sfm: no model: {report.get('no_model_reason', 'no panorama registered')} "
+              f"({pairs['ok'] + pairs['pure_rotation']} of "
               f"{pairs['selected']} pairs verified; see {args.out}/report.json)", file=sys.stderr)
         return 1
     print(f"registered {report['registered']}/{report['images']} panoramas, {report['points3D']} points "

@@ -2,7 +2,8 @@
 
 Every image gets COLMAP 4's full record: an ``EQUIRECTANGULAR`` camera (params ``[W, H]``) and a
 trivial rig whose reference sensor is that camera (both one per distinct image size), the image, and a frame
-of that rig holding the image. Keypoints are float32 ``(N, 2)`` ERP pixels (:mod:`edm_sfm.sphere`, pixel centres at +0.5).
+of that rig holding the image. Keypoints are float32 ``(N, 2)`` ERP pixels (:mod:`edm_sfm.sphere`, pixel centres
+at +0.5).
 
 Pair ordering: COLMAP keys a pair by ``(min id, max id)``. ``pycolmap.Database`` itself swaps the match
 columns, inverts ``cam2_from_cam1`` and transposes ``E`` when a pair is written or read as

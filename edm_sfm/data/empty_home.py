@@ -167,7 +167,8 @@ def sun_patch(b: SceneBuilder, plan: lay.Plan, run: tuple, start: float, width: 
     corners = np.array(corners)
     for _ in range(4):
         elevation, azimuth = np.radians(rng.uniform(25.0, 60.0)), np.radians(rng.uniform(-40.0, 40.0))
-        d = np.cos(elevation) * (np.cos(azimuth) * inward + np.sin(azimuth) * side) + np.array([0, np.sin(elevation), 0])
+        d = (np.cos(elevation) * (np.cos(azimuth) * inward + np.sin(azimuth) * side)
+             + np.array([0, np.sin(elevation), 0]))
         ground = corners - (corners[:, 1:2] / d[1]) * d  # y = 0
         ground[:, 1] = -0.003  # just above the floor
         s, t = np.meshgrid(np.linspace(0.02, 0.98, 7), np.linspace(0.02, 0.98, 7))
@@ -210,7 +211,8 @@ def door_leaves(b: SceneBuilder, plan: lay.Plan, leaf: int, rng: np.random.Gener
             continue
         top = plan.heights[label]
         face_lo = rng.random() < 0.5
-        span = (lo[across] - width + 0.04, lo[across] - 0.02) if face_lo else (hi[across] + 0.02, hi[across] + width - 0.04)
+        span = ((lo[across] - width + 0.04, lo[across] - 0.02) if face_lo
+                else (hi[across] + 0.02, hi[across] + width - 0.04))
         hinge = (a0, a0 + 0.04) if rng.random() < 0.5 else (a1 - 0.04, a1)
         x = span if across == 0 else hinge
         z = hinge if across == 0 else span

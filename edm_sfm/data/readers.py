@@ -257,7 +257,8 @@ def convert_matterport(scan_dir: str | os.PathLike, out_dir: str | os.PathLike) 
 
 
 def convert_replica(root: str | os.PathLike, out_dir: str | os.PathLike,
-                    shifts: Sequence[Sequence[float]] = REPLICA_SHIFTS, yaws: Sequence[float] = REPLICA_YAWS) -> list[Path]:
+                    shifts: Sequence[Sequence[float]] = REPLICA_SHIFTS,
+                    yaws: Sequence[float] = REPLICA_YAWS) -> list[Path]:
     """Every Replica 360 view -> a scene folder ``out_dir/NAME`` of semi-real pairs (the view and its shifted
     re-renderings). Research use only: never ship the output."""
     return [write_scene(Path(out_dir) / Path(v.name).stem, replica_pairs(v, shifts, yaws)) for v in read_replica(root)]

@@ -85,7 +85,8 @@ def _edge_pixels(scene: Scene, hits: dict[str, np.ndarray], max_angle_deg: float
             edge[b] |= diff
         else:
             m2, n2, o2 = (np.roll(x, shift, axis=1) for x in (material, normals, offset))
-            edge |= (material != m2) | (np.einsum("hwc,hwc->hw", normals, n2) < cos_max) | (np.abs(offset - o2) > max_offset)
+            edge |= ((material != m2) | (np.einsum("hwc,hwc->hw", normals, n2) < cos_max)
+                     | (np.abs(offset - o2) > max_offset))
     return np.argwhere(edge)
 
 
@@ -306,8 +307,8 @@ def render_view(scene: Scene, cam_from_world_R: np.ndarray, cam_from_world_t: np
     per pixel centre, or with ``light_scale`` = k > 1 on a k times coarser ray grid, bilinearly upsampled, and
     exactly at pixels on geometric edges (ambient occlusion on a 2k times coarser grid; k = 2 is about twice as
     fast and softens shadows). Depth is the hit distance along the ray through each pixel centre. ``tripod_radius`` > 0
-    adds a dark disc of that radius 0.25 m under the camera (a tripod top; in colour and depth). ``threads`` (default: the CPU
-    count, at most 8) does not change the result.
+    adds a dark disc of that radius 0.25 m under the camera (a tripod top; in colour and depth). ``threads`` (default:
+    the CPU count, at most 8) does not change the result.
     Returns ``rgb`` float32 (H, W, 3) in [0, 1], ``depth`` float32 (H, W) metres (0 on a miss) and, with
     ``normals``, ``normals`` float32 (H, W, 3): unit surface normals in the camera frame facing the camera.
     """

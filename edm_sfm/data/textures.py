@@ -158,7 +158,8 @@ def paint(shape: tuple[int, int], rgb: tuple[float, float, float], rng: np.rando
 
 
 def wood(shape: tuple[int, int], rng: np.random.Generator, plank_width: int = 34,
-         plank_length: tuple[int, int] = (150, 380), base: tuple[float, float, float] = (0.55, 0.38, 0.22)) -> np.ndarray:
+         plank_length: tuple[int, int] = (150, 380),
+         base: tuple[float, float, float] = (0.55, 0.38, 0.22)) -> np.ndarray:
     """Wooden floor boards running along u (columns): staggered planks with grain and dark joints."""
     h, w = shape
     out = np.zeros((h, w, 3), np.float32)
@@ -185,7 +186,8 @@ def wood(shape: tuple[int, int], rng: np.random.Generator, plank_width: int = 34
 
 
 def tiles(shape: tuple[int, int], rng: np.random.Generator, tile: int = 58, grout: int = 3,
-          palette: tuple[tuple[float, float, float], ...] = ((0.82, 0.80, 0.75), (0.55, 0.57, 0.60), (0.70, 0.62, 0.52)),
+          palette: tuple[tuple[float, float, float], ...] = ((0.82, 0.80, 0.75), (0.55, 0.57, 0.60),
+                                                             (0.70, 0.62, 0.52)),
           stone: float = 0.25, names: tuple[str, ...] = DETAIL_PHOTOS) -> np.ndarray:
     """Square ceramic / stone tiles with per-tile colour and stone detail, and grey grout lines."""
     h, w = shape

@@ -56,7 +56,8 @@ def clean_cloud(
     return cloud
 
 
-def poisson_mesh(cloud: o3d.geometry.PointCloud, depth: int = 9, density_quantile: float = 0.02) -> o3d.geometry.TriangleMesh:
+def poisson_mesh(cloud: o3d.geometry.PointCloud, depth: int = 9,
+                 density_quantile: float = 0.02) -> o3d.geometry.TriangleMesh:
     """Screened Poisson surface of a cloud with normals; the least supported vertices are trimmed."""
     mesh, densities = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(cloud, depth=depth)
     densities = np.asarray(densities)

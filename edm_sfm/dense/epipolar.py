@@ -53,7 +53,8 @@ def refine_along_epipolar(
     rotation = np.asarray(rotation, np.float64)
     baseline = np.asarray(translation, np.float64)
     if np.linalg.norm(baseline) < 1e-12:
-        return EpipolarRefinement(flow.copy(), np.full((height, width), -1.0, np.float32), np.zeros((height, width), bool))
+        return EpipolarRefinement(flow.copy(), np.full((height, width), -1.0, np.float32),
+                                  np.zeros((height, width), bool))
     epipole = baseline / np.linalg.norm(baseline)
     at_infinity = bearing_grid(width, height) @ rotation.T  # R a, in B's frame
     normal = np.cross(epipole, at_infinity)

@@ -5,7 +5,8 @@ points) are matched densely; each pair's warp is refined along its epipolar arcs
 correlation (``epipolar.py``) and triangulated on rays, the pair depths are fused where
 at least two pairs agree, and the fused depth is written to ``OUT/dense/depth/<image file name>.npy``
 (with ``<image file name>.confidence.npy`` and a colourised ``<image file name>.png``). A panorama whose
-depth exists is skipped, so a re-run resumes. Finally all depth maps are streamed into ``OUT/dense/points.ply`` and ``mesh.ply``.
+depth exists is skipped, so a re-run resumes. Finally all depth maps are streamed into ``OUT/dense/points.ply`` and
+``mesh.ply``.
 """
 
 from __future__ import annotations

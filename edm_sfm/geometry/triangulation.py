@@ -51,7 +51,8 @@ def triangulate_rays(centers: np.ndarray, directions: np.ndarray, weights: np.nd
     """
     d = unit(directions)
     c = np.broadcast_to(np.asarray(centers, dtype=np.float64), d.shape)
-    w = np.ones(d.shape[:-1]) if weights is None else np.broadcast_to(np.asarray(weights, dtype=np.float64), d.shape[:-1])
+    w = (np.ones(d.shape[:-1]) if weights is None
+         else np.broadcast_to(np.asarray(weights, dtype=np.float64), d.shape[:-1]))
     proj = np.eye(3) - d[..., :, None] * d[..., None, :]  # (..., M, 3, 3)
     A = np.einsum("...m,...mij->...ij", w, proj)
     b = np.einsum("...m,...mij,...mj->...i", w, proj, c)
@@ -113,7 +114,8 @@ def triangulate_angular(
     m = d.shape[-2]
     d = d.reshape(-1, m, 3)
     c = np.broadcast_to(np.asarray(centers, dtype=np.float64), batch + (m, 3)).reshape(-1, m, 3)
-    x = triangulate_rays(c, d) if init is None else np.array(np.broadcast_to(init, batch + (3,)), dtype=np.float64).reshape(-1, 3)
+    x = (triangulate_rays(c, d) if init is None
+         else np.array(np.broadcast_to(init, batch + (3,)), dtype=np.float64).reshape(-1, 3))
     good = np.all(np.isfinite(x), axis=-1)
     out = np.full_like(x, np.nan)
     if not good.any():

@@ -332,7 +332,8 @@ def relative_pose(
             mask = _final_inliers(R, t, ba, bb, thr2, thr)
         ess_ok = mask.sum() >= required
         info["essential_inliers"] = int(mask.sum())
-        info["median_parallax_deg"] = float(np.degrees(np.median(_parallax(R, ba[mask], bb[mask])))) if mask.any() else 0.0
+        info["median_parallax_deg"] = (float(np.degrees(np.median(_parallax(R, ba[mask], bb[mask]))))
+                                       if mask.any() else 0.0)
 
     # rotation-only model: enough iterations to find one that rivals the essential model
     target = (pure_rotation_ratio * mask.sum() if ess_ok else min_inliers) / n

@@ -16,8 +16,8 @@ test that fails names the reason:
    threshold and this many matches give by chance; the pose of a sparse matcher (SIFT, ALIKED + LightGlue: false
    matches independent, like shuffled ones) must collect ``sparse_lift`` times as many. A dense matcher's false
    matches are not independent (a smooth warp between unrelated rooms is locally coherent) and collect several
-   times the shuffled count, so for a dense matcher (``dense=True``: EDM, see ``matching.base.is_dense``) the factor is ``min_lift``, rising to
-   ``dense_lift`` where chance is large;
+   times the shuffled count, so for a dense matcher (``dense=True``: EDM, see ``matching.base.is_dense``) the factor
+   is ``min_lift``, rising to ``dense_lift`` where chance is large;
 3. **spread**: the inliers cover at least ``min_coverage`` of the sphere in *both* images (equal-area cells of a
    coarse grid; for a dense matcher rising to ``dense_coverage`` where chance is large, as above), so a pose
    fitted to a patch of coincidental matches (or to a cluster at the epipoles) fails.
@@ -30,8 +30,8 @@ holds its own sample (5) and the matches that fall in its threshold band by chan
 ``sin(threshold)`` of the sphere), and RANSAC's choice of the best of many models adds to that: on the 300
 posed pairs of ``edm-sfm bench sift``'s six textureless tours the null stayed below 2.5x ``5 + n sin(threshold)``
 (median 1.4x), and on 18 posed real pairs (the stella and SPHORB outdoor pairs, six CC0 Poly Haven panoramas
-against turned copies; SIFT and ALIKED at 1024 wide) below 1.3x. A pose with ``null_skip`` times that count, times ``sparse_lift``, passes the chance test
-without it (``stats["chance_bound"]`` instead of ``chance_inliers``).
+against turned copies; SIFT and ALIKED at 1024 wide) below 1.3x. A pose with ``null_skip`` times that count, times
+``sparse_lift``, passes the chance test without it (``stats["chance_bound"]`` instead of ``chance_inliers``).
 
 The thresholds were chosen on ``edm-sfm bench verify`` (SIFT and EDM; rendered walk-throughs, Replica and CC0
 panoramas), the same pairs its figures are measured on: there is no held-out set yet.

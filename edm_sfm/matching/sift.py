@@ -58,7 +58,8 @@ class SiftMatcher:
                                edgeThreshold=self.edge_threshold, enable_precise_upscale=self.precise_upscale)
 
     def features(self, rgb: np.ndarray) -> Features:
-        """Keypoints (N,2) in pixels (:mod:`edm_sfm.sphere`), RootSIFT descriptors (N,128) and responses of one panorama."""
+        """Keypoints (N,2) in pixels (:mod:`edm_sfm.sphere`), RootSIFT descriptors (N,128) and responses of one
+        panorama."""
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise InputError(f"sift: expected an HxWx3 uint8 RGB image, got {rgb.dtype} {rgb.shape}")
         height, width = rgb.shape[:2]

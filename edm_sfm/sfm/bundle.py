@@ -51,7 +51,8 @@ def pixel_noise_covariances(bearings: np.ndarray, sigma: float) -> np.ndarray:
     east[cos_lat <= 1e-12] = (1.0, 0.0, 0.0)
     south = np.cross(bearings, east)  # completes (east, south, bearing); y is down, so this is the +φ direction
     c2 = np.maximum(cos_lat, MIN_COS_LATITUDE) ** 2
-    cov3 = sigma ** 2 * (c2[:, None, None] * east[:, :, None] * east[:, None, :] + south[:, :, None] * south[:, None, :])
+    cov3 = sigma ** 2 * (c2[:, None, None] * east[:, :, None] * east[:, None, :]
+                         + south[:, :, None] * south[:, None, :])
     basis = np.stack([gtsam.Unit3(b).basis() for b in bearings])  # (K, 3, 2)
     return np.einsum("kai,kab,kbj->kij", basis, cov3, basis)
 

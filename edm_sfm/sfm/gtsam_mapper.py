@@ -111,7 +111,8 @@ def _poses(rotations: dict[int, np.ndarray], centres: dict[int, np.ndarray]) -> 
     return {i: pose_from_center(rotations[i], centres[i]) for i in centres}
 
 
-def _register_pure_rotations(graph: ViewGraph, centres: dict[int, np.ndarray], rotations: dict[int, np.ndarray]) -> None:
+def _register_pure_rotations(graph: ViewGraph, centres: dict[int, np.ndarray],
+                             rotations: dict[int, np.ndarray]) -> None:
     """Nodes joined to the model only by pure-rotation edges share their neighbour's centre."""
     changed = True
     while changed:

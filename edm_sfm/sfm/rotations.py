@@ -88,7 +88,8 @@ def edge_residuals_deg(graph: ViewGraph, rotations: dict[int, np.ndarray]) -> di
     return {(i, j): rotation_angle_deg(e.rotation, rotations[j] @ rotations[i].T) for (i, j), e in graph.edges.items()}
 
 
-def average_rotations(graph: ViewGraph, max_residual_deg: float = 5.0, rounds: int = 3) -> tuple[dict[int, np.ndarray], dict]:
+def average_rotations(graph: ViewGraph, max_residual_deg: float = 5.0,
+                      rounds: int = 3) -> tuple[dict[int, np.ndarray], dict]:
     """Global rotations of the largest component (``graph`` is pruned in place).
 
     Shonan initialisation, then up to ``rounds`` of robust refinement, each dropping the edges with a

@@ -72,7 +72,8 @@ def build_tracks(graph: ViewGraph, images: set[int] | None = None) -> tuple[Trac
     adjacency = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
     _, labels = connected_components(adjacency, directed=False)
     node_image = np.repeat(ids, [len(graph.keypoints[i]) for i in ids]).astype(np.int64)
-    node_kp = np.concatenate([np.arange(len(graph.keypoints[i])) for i in ids]).astype(np.int64) if ids else np.zeros(0, np.int64)
+    node_kp = (np.concatenate([np.arange(len(graph.keypoints[i])) for i in ids]).astype(np.int64) if ids
+               else np.zeros(0, np.int64))
     matched = np.zeros(n, bool)
     matched[rows] = matched[cols] = True
     # components with a repeated image are split again, conflict-free
@@ -218,7 +219,8 @@ def filter_tracks(tracks: Tracks, poses: Poses, max_error_deg: float, min_angle_
     """Outlier removal: observations with an angular error above ``max_error_deg`` are deactivated (and,
     with ``complete``, inactive ones now below it are re-activated: track completion); tracks are then
     re-triangulated (those whose observations changed, undetermined ones, and ``retriangulate``: all
-    (True) or a bool (T) mask; midpoint, plus the angular refinement with ``refine``), and points with a triangulation angle below ``min_angle_deg`` are dropped (NaN).
+    (True) or a bool (T) mask; midpoint, plus the angular refinement with ``refine``), and points with a triangulation
+    angle below ``min_angle_deg`` are dropped (NaN).
     Returns counts."""
     has_pose = np.isin(tracks.image, list(poses))
     errors = np.where(has_pose, 0.0, np.inf)

@@ -113,7 +113,8 @@ def pose_graph(graph: ViewGraph, rotations: dict[int, np.ndarray], centres: dict
         values.insert(index[n], gtsam.Pose3(gtsam.Rot3(rotations[n].T), centres[n]))
     num_edges = factors.size()
     factors.add(gtsam.PriorFactorPose3(0, values.atPose3(0), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
-    weak = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, 0.5), np.full(3, 10.0 * np.median(list(lengths.values())))])
+    weak = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, 0.5),
+                                                  np.full(3, 10.0 * np.median(list(lengths.values())))])
     for n in nodes[1:]:
         factors.add(gtsam.PriorFactorPose3(index[n], values.atPose3(index[n]), weak))
     if robust == "gnc" and num_edges:

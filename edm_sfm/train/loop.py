@@ -244,7 +244,8 @@ def evaluate(model: EDM, batches: Iterable[dict[str, torch.Tensor]], device: str
     model.eval()
     errors = []
     for batch in batches:
-        warp, _ = model.match(normalise_images(batch["image_a"].to(device)), normalise_images(batch["image_b"].to(device)))
+        warp, _ = model.match(normalise_images(batch["image_a"].to(device)),
+                              normalise_images(batch["image_b"].to(device)))
         width = batch["image_a"].shape[-1]
         pred = grid_to_bearing(warp[..., :width, 2:].double())
         gt = grid_to_bearing(torch.nan_to_num(batch["flow_a"].to(device).double()))

@@ -34,7 +34,8 @@ class EdmMatcher(WarpMatcher):
             path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
             if not path.exists():
                 raise InputError(f"EDM weights not found: {path} (train some with `edm-sfm train`, or pass "
-                                 "weights=PATH; a TorchScript model.pt of the authors goes through the official adapter)")
+                                 "weights=PATH; a TorchScript model.pt of the authors goes through the "
+                                 "official adapter)")
             model = load_model(path)
         super().__init__(size=tuple(size or model.config.size), **options)
         self.model = model.to(self.device).eval()

@@ -3,8 +3,8 @@ behind the matcher protocol: ``load_matcher("edm", weights="model.pt")``.
 
 The release takes ImageNet-normalised RGB at 640x320, batch 1, and answers
 ``warp, certainty = model.match(A, B, device=dev, DK_erp=True)`` with warp (H, 2W, 4) and certainty (H, 2W)
-in DKM's symmetric layout (A->B and B->A side by side, see :mod:`edm_sfm.matching.edm.model`) - the layout this package's own network returns, so both share
-the sampling of :class:`~edm_sfm.matching.edm.warp.WarpMatcher`.
+in DKM's symmetric layout (A->B and B->A side by side, see :mod:`edm_sfm.matching.edm.model`) - the layout this
+package's own network returns, so both share the sampling of :class:`~edm_sfm.matching.edm.warp.WarpMatcher`.
 """
 
 from __future__ import annotations
@@ -45,5 +45,6 @@ class OfficialEdmMatcher(WarpMatcher):
         height, width = image_a.shape[-2:]
         if warp.shape != (height, 2 * width, 4) or certainty.shape != (height, 2 * width):
             raise InputError(f"the release returned warp {tuple(warp.shape)} and certainty "
-                             f"{tuple(certainty.shape)}; expected ({height}, {2 * width}, 4) and ({height}, {2 * width})")
+                             f"{tuple(certainty.shape)}; expected ({height}, {2 * width}, 4) and "
+                             f"({height}, {2 * width})")
         return warp.float(), certainty.float()

@@ -82,7 +82,8 @@ class WarpMatcher:
     def _warp(self, image_a: torch.Tensor, image_b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         raise NotImplementedError
 
-    def match_warp(self, rgb_a: np.ndarray, rgb_b: np.ndarray, upsample: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def match_warp(self, rgb_a: np.ndarray, rgb_b: np.ndarray,
+                   upsample: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Warp (h, 2w, 4) and certainty (h, 2w) in the release layout; (h, w) the network size, or with
         ``upsample`` (default: the matcher's) and larger inputs, the inputs' size (the warp upsampled)."""
         images = prepare_images([rgb_a, rgb_b], self.size, self.device)
@@ -113,7 +114,8 @@ class WarpMatcher:
         a, b = (rgb if rgb.shape[1] == width else cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
                 for rgb in (rgb_a, rgb_b))
         options = dict(radius=self.refine, window=self.refine_window, min_ncc=self.refine_min_ncc)
-        forward, backward = refine_warp(warp[:, :width, 2:], a, b, **options), refine_warp(warp[:, width:, :2], b, a, **options)
+        forward, backward = (refine_warp(warp[:, :width, 2:], a, b, **options),
+                             refine_warp(warp[:, width:, :2], b, a, **options))
         warp = warp.copy()
         warp[:, :width, 2:], warp[:, width:, :2] = forward.flow, backward.flow
         moved = np.concatenate([forward.moved, backward.moved], axis=1)

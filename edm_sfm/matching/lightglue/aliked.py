@@ -154,7 +154,8 @@ class Aliked(nn.Module):
         self.block2 = ResBlock(c1, c2, deformable=False)
         self.block3 = ResBlock(c2, c3, deformable=True)
         self.block4 = ResBlock(c3, dim, deformable=True)
-        self.conv1, self.conv2, self.conv3, self.conv4 = (nn.Conv2d(c, dim // 4, 1, bias=False) for c in (c1, c2, c3, dim))
+        self.conv1, self.conv2, self.conv3, self.conv4 = (nn.Conv2d(c, dim // 4, 1, bias=False)
+                                                          for c in (c1, c2, c3, dim))
         self.score_head = nn.Sequential(
             nn.Conv2d(dim, 8, 1, bias=False), nn.SELU(), nn.Conv2d(8, 4, 3, padding=1, bias=False), nn.SELU(),
             nn.Conv2d(4, 4, 3, padding=1, bias=False), nn.SELU(), nn.Conv2d(4, 1, 3, padding=1, bias=False))

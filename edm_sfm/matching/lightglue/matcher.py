@@ -71,7 +71,8 @@ class LightGlueMatcher:
         tensor = torch.from_numpy(np.ascontiguousarray(image)).to(self.device).permute(2, 0, 1).float() / 255.0
         mask = None if valid is None else torch.from_numpy(valid).to(self.device)
         found = self.extractor.detect(tensor, max_keypoints, self.detection_threshold, mask)
-        return found.points.cpu().numpy().astype(np.float64), found.descriptors.cpu().numpy(), found.scores.cpu().numpy()
+        return (found.points.cpu().numpy().astype(np.float64), found.descriptors.cpu().numpy(),
+                found.scores.cpu().numpy())
 
     def _detect_erp(self, rgb: np.ndarray):
         """Keypoints of an ERP image padded across the seam, as pixels of the image itself."""

@@ -3,7 +3,8 @@
 ``cube``: six pinhole views along the cube axes with a field of view wider than 90° (so every keypoint's
 neighbourhood lies inside its view), each owning the directions nearest its axis, so that every direction
 of the sphere is detected in exactly one view (no duplicates to remove). ``erp``: the panorama itself,
-padded circularly across the seam (:func:`edm_sfm.sphere.seam_padded`). Both give keypoints as ERP pixels (:mod:`edm_sfm.sphere`).
+padded circularly across the seam (:func:`edm_sfm.sphere.seam_padded`). Both give keypoints as ERP pixels
+(:mod:`edm_sfm.sphere`).
 """
 
 from __future__ import annotations
