@@ -13,6 +13,10 @@ def align_sim3(src_points: np.ndarray, dst_points: np.ndarray) -> Sim3:
 
     ``src_points``, ``dst_points``: (N, 3), N >= 3 and not all collinear for a unique rotation.
     Returns ``(scale, R (3, 3), t (3,))``; R is a proper rotation (det +1).
+
+    Kept instead of ``pycolmap.estimate_sim3d`` (measured 2026-12-17 on 200 noisy 30-point sets: the same
+    result to 1e-15, 133 us against 17 us a call): pycolmap returns None for collinear points, a corridor walk's
+    camera centres, where this fit still places every point (only the turn about the line is arbitrary).
     """
     src = np.asarray(src_points, dtype=np.float64).reshape(-1, 3)
     dst = np.asarray(dst_points, dtype=np.float64).reshape(-1, 3)
