@@ -151,7 +151,7 @@ def test_speed_benchmark_reports_pairs_per_second_for_batches(capsys):
     assert sorted(EDM_CONFIGS) == sorted(CONFIGS)  # the command's --config choices, named without torch
     threads = torch.get_num_threads()
     try:
-        assert main(["bench", "edm-speed", "--size", "128", "64", "--threads", "1", "--repeats", "1"]) == 0
+        assert main(["bench", "edm-speed", "--size", "128x64", "--threads", "1", "--repeats", "1"]) == 0
     finally:
         torch.set_num_threads(threads)
     assert "s per pair" in capsys.readouterr().out

@@ -83,7 +83,7 @@ def test_train_on_two_datasets_with_shares(tmp_path, rotation_scene, capsys):
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["train", str(rotation_scene), str(rotation_scene), str(tmp_path / "run"), "--shares", "1",
-                              "1", "--steps", "1", "--batch-size", "2", "--size", "128", "64", "--min-stride", "4",
+                              "1", "--steps", "1", "--batch-size", "2", "--size", "128x64", "--min-stride", "4",
                               "--threads", "1", "-q"])
     assert args.func(args) == 0
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["steps"] == 1

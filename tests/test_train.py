@@ -157,7 +157,7 @@ def test_train_and_bench_on_a_generated_scene(tmp_path):
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["train", str(tmp_path / "data"), str(tmp_path / "run"), "--steps", "1", "--batch-size",
-                              "1", "--size", "128", "64", "-q"])  # the older --size W H is still read
+                              "1", "--size", "128x64", "-q"])
     assert args.func(args) == 0
     matcher = load_edm_matcher(tmp_path / "run" / "model.safetensors", device="cpu", threshold=0.0)
     results = run_two_view(tmp_path / "data", {"edm": matcher}, min_overlap=0.0)

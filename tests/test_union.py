@@ -55,15 +55,15 @@ def test_options_go_to_the_parts_that_take_them():
         load_matcher("sift+edm")
 
 
-def _matches_in_a_room(counts: list[int], seed: int = 0) -> Matches:
+def _matches_in_a_room(counts: list[int], seed: int = 0, yaw: float = 0.6) -> Matches:
     """Exact matches of points on the walls of a 6 x 3 x 5 m room seen from two panoramas 1 m apart (plus a
-    turn), ``counts[k]`` of them from part k (LightGlue-like scores 0.9 for part 0, 1 for the others)."""
+    turn by ``yaw``), ``counts[k]`` of them from part k (LightGlue-like scores 0.9 for part 0, 1 for the others)."""
     rng = np.random.default_rng(seed)
     n = sum(counts)
     points = rng.uniform([-3, -1.5, -2.5], [3, 1.5, 2.5], (n, 3))
     face = rng.integers(0, 3, n)
     points[np.arange(n), face] = np.sign(points[np.arange(n), face]) * np.array([3, 1.5, 2.5])[face]
-    rotation, translation = look_rotation(0.6, 0.05, 0.0), np.array([0.8, 0.1, 0.5])
+    rotation, translation = look_rotation(yaw, 0.05, 0.0), np.array([0.8, 0.1, 0.5])
     in_b = points @ rotation.T + translation
     bearings_a = points / np.linalg.norm(points, axis=1, keepdims=True)
     bearings_b = in_b / np.linalg.norm(in_b, axis=1, keepdims=True)
@@ -86,3 +86,24 @@ def test_a_pool_is_accepted_only_when_a_part_verifies_the_pair_alone():
     assert verdict.accepted and verdict.stats["verified_alone_by"] == "sift"
     with pytest.raises(ValueError, match="groups"):
         union.verify(Matches(weak.points_a, weak.points_b, weak.bearings_a, weak.bearings_b, weak.scores), 0.3)
+
+
+def _joined(*parts: Matches) -> Matches:
+    return Matches(*(np.concatenate([getattr(m, k) for m in parts]) for k in
+                     ("points_a", "points_b", "bearings_a", "bearings_b", "scores", "groups")))
+
+
+def test_the_part_that_vouches_must_agree_with_the_pooled_pose():
+    """A part that verifies the pair alone with another motion does not vouch for the pool's: here the pool's
+    pose comes from 20 of part 0's matches and 14 of part 1's (too few alone), while part 0 alone prefers its 30
+    matches of another turn."""
+    union = load_matcher("aliked+sift", device="cpu")
+    pooled_motion = _matches_in_a_room([20, 14], seed=1)
+    other_motion = _matches_in_a_room([30], seed=2, yaw=1.4)
+    matches = _joined(pooled_motion, other_motion)
+    _, together = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, 0.3, **verify_traits(union))
+    part, alone = verify_pair(union.parts[0], matches.select(matches.groups == 0), 0.3)
+    assert together.accepted and alone.accepted, (together.reason, alone.reason)  # both pass on their own...
+    pose, verdict = verify_pair(union, matches, 0.3)
+    assert rotation_angle_deg(part.rotation, pose.rotation) > 30  # ...with different turns
+    assert not verdict.accepted and "with that pose" in verdict.reason

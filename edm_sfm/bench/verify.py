@@ -157,7 +157,8 @@ def cached_matches(pair: Pair, matcher_name: str, matcher, work: Path) -> tuple[
     path = work / "matches" / matcher_name / pair.set / f"{pair.key}.npz"
     if path.is_file():
         with np.load(path) as data:
-            if all(k in data.files for k in _MATCH_FIELDS):
+            pooled = hasattr(matcher, "parts")  # a union's matches need their groups
+            if all(k in data.files for k in _MATCH_FIELDS) and ("groups" in data.files or not pooled):
                 groups = data["groups"] if "groups" in data.files else None
                 return Matches(*(data[k] for k in _MATCH_FIELDS), groups), int(data["width"])
     rgb_a, rgb_b = _read(pair, matcher_name)

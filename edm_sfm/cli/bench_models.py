@@ -24,7 +24,7 @@ def _add_edm_stages(benches: argparse._SubParsersAction) -> None:
     p.add_argument("dataset", type=Path,
                    help="scenes with depth/ and true poses (data synth, data rotations, data replica)")
     p.add_argument("--weights", default=None, help="EDM safetensors (default: the shipped weights)")
-    p.add_argument("--size", nargs="+", default=None, metavar="WxH",
+    p.add_argument("--size", default=None, metavar="WxH",
                    help="input size (default: the weights' training size)")
     p.add_argument("--min-overlap", type=float, default=0.3,
                    help="pairs with at least this GT overlap (default %(default)s)")

@@ -25,17 +25,15 @@ def describe(doc: str | None, paragraph: int = 0) -> str:
 
 
 def add_size(p: argparse.ArgumentParser, default: str, help: str) -> None:
-    """``--size WxH`` as every command writes sizes (the older ``--size W H`` is still read)."""
-    p.add_argument("--size", nargs="+", default=[default], metavar="WxH", help=f"{help} (default {default})")
+    """``--size WxH``, as every command writes sizes."""
+    p.add_argument("--size", default=default, metavar="WxH", help=f"{help} (default {default})")
 
 
-def size_option(values: list[str], multiple: int = 1) -> tuple[int, int]:
+def size_option(text: str, multiple: int = 1) -> tuple[int, int]:
     """The (width, height) of an :func:`add_size` option."""
     from ..images import parse_size
 
-    if len(values) > 2:
-        raise InputError(f"--size {' '.join(values)}: give WxH, e.g. 640x320")
-    return parse_size("x".join(values), multiple)
+    return parse_size(text, multiple)
 
 
 def common_parser() -> argparse.ArgumentParser:

@@ -1,4 +1,4 @@
-"""The synthetic training-data engine: render scenes of :mod:`edm_sfm.data.layouts` into dataset folders.
+"""The synthetic training-data engine: render scenes of :mod:`edm_sfm.data.scenes` into dataset folders.
 
 One folder per scene (``scene_NNNN``)::
 

@@ -152,14 +152,14 @@ def dense_reconstruct(
     ``matcher``: default the shipped EDM in its dense mode."""
     options = options or DenseOptions()
     out = Path(out)
+    model_dir = out / "sparse" / "0"
+    if not (model_dir / "images.bin").exists():
+        raise InputError(f"{out}: no model in sparse/0 (run `edm-sfm reconstruct` first)")
     images = recorded_images(out) if images is None else Path(images)
     if matcher is None:
         from ..matching import load_matcher
 
         matcher = load_matcher("edm", sample="dense")
-    model_dir = out / "sparse" / "0"
-    if not (model_dir / "images.bin").exists():
-        raise InputError(f"{out}: no model in sparse/0 (run `edm-sfm reconstruct` first)")
     model = pycolmap.Reconstruction(str(model_dir))
     poses = registered_poses(model)
     missing = [name for name in sorted(poses) if not (images / name).is_file()]

@@ -7,8 +7,8 @@ room joins the model (measured in the README's tour table).
 
 The pool alone could also pass a pair that neither part passes alone, wrongly at times (2 of 30 same-home pairs
 with < 5 % overlap on those tours; their few right-looking matches from each part add up). So a pair is accepted
-only when the pooled matches verify *and* at least one part's own matches verify the pair alone
-(:meth:`UnionMatcher.verify`); the pose and inliers are the pooled ones.
+only when the pooled matches verify *and* at least one part's own matches verify the pair alone with the same
+motion (:meth:`UnionMatcher.verify`); the pose and inliers are the pooled ones.
 
 Each part extracts its own features once per image (kept side by side in one
 :class:`~edm_sfm.matching.base.Features` with ``groups``) and matches only its own; the pair's matches are the
@@ -23,9 +23,25 @@ import inspect
 import numpy as np
 
 from ..errors import InputError
+from ..geometry import rotation_angle_deg
 from ..geometry.two_view import RelativePose
 from ..geometry.verify import Verdict, VerifyOptions, verify_matches
 from .base import FeatureMatcher, Features, Matches, verify_pair, verify_traits
+
+
+AGREE_DEG = 5.0  # a part's own pose must be this close to the pooled one (as resection's pair check)
+
+
+def same_motion(a: RelativePose, b: RelativePose, max_deg: float) -> bool:
+    """Two relative poses of one pair agree: rotations within ``max_deg``, and the baseline directions too where
+    both have one (a pure rotation has none)."""
+    if a.rotation is None or b.rotation is None or rotation_angle_deg(a.rotation, b.rotation) > max_deg:
+        return False
+    if a.status != "ok" or b.status != "ok":
+        return True
+    ta, tb = np.asarray(a.translation, float), np.asarray(b.translation, float)
+    norms = np.linalg.norm(ta) * np.linalg.norm(tb)
+    return bool(norms > 0 and np.degrees(np.arccos(np.clip(ta @ tb / norms, -1.0, 1.0))) <= max_deg)
 
 
 def _accepted(cls_or_fn, options: dict) -> dict:
@@ -73,7 +89,9 @@ class UnionMatcher:
     def verify(self, matches: Matches, max_error_deg: float, min_inliers: int = 15,
                options: VerifyOptions | None = None) -> tuple[RelativePose, Verdict]:
         """The pooled matches verified together, and the verdict kept only if some part's own matches also
-        verify the pair alone (each as that part verifies on its own); else a failed verdict that says so."""
+        verify the pair alone (each as that part verifies on its own) with the same motion (rotation and baseline
+        direction within :data:`AGREE_DEG`: a part must vouch for the pooled pose, not for another one); else a
+        failed verdict that says so."""
         if matches.groups is None:
             raise ValueError("UnionMatcher.verify needs matches from UnionMatcher.match_features (with groups)")
         pose, verdict = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, max_error_deg,
@@ -82,11 +100,14 @@ class UnionMatcher:
             return pose, verdict
         for k, part in enumerate(self.parts):
             own = matches.select(matches.groups == k)
-            if len(own) >= min_inliers and verify_pair(part, own, max_error_deg, min_inliers, options)[1].accepted:
+            if len(own) < min_inliers:
+                continue
+            alone, own_verdict = verify_pair(part, own, max_error_deg, min_inliers, options)
+            if own_verdict.accepted and same_motion(alone, pose, AGREE_DEG):
                 verdict.stats["verified_alone_by"] = part.name
                 return pose, verdict
-        reason = (f"failed: {pose.num_inliers} pooled inliers, but no part alone verifies the pair "
-                  f"({', '.join(part.name for part in self.parts)} each fail)")
+        reason = (f"failed: {pose.num_inliers} pooled inliers, but no part alone verifies the pair with that pose "
+                  f"({', '.join(part.name for part in self.parts)})")
         return pose, Verdict(False, "failed", reason, verdict.stats)
 
     def match(self, rgb_a: np.ndarray, rgb_b: np.ndarray) -> Matches:

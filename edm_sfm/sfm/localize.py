@@ -38,7 +38,7 @@ from tqdm import tqdm
 from .. import sphere
 from ..errors import InputError
 from ..fileio import atomic_path, write_json
-from ..geometry import rotation_from_axis_angle
+from ..geometry import rotation_from_axis_angle, skew
 from ..geometry.poses import camera_center
 from ..images import ImageInfo, nadir_mask, scan_paths
 from ..matching import load_matcher
@@ -188,7 +188,10 @@ def _covariance(pose: tuple[np.ndarray, np.ndarray], rays: np.ndarray, points: n
                 clusters: np.ndarray) -> np.ndarray:
     """6x6 covariance of (rotation vector, centre) from the angular residuals of the inliers: Gauss-Newton with
     a numeric Jacobian, cluster-robust (the sandwich estimator with the residuals of each map panorama's
-    correspondences as one unit, since they share that panorama's errors: its pose and its points)."""
+    correspondences as one unit, since they share that panorama's errors: its pose and its points), widened by
+    :func:`small_sample_factor`, plus the ordinary least-squares covariance (independent residuals): the
+    sandwich of G units spans at most G - 1 of the 6 directions (the scores sum to about zero at the fit), so
+    with few map panoramas the ordinary one is what the other directions have (with many it adds about 1 %)."""
     R0, t0 = pose
     c0 = camera_center(R0, t0)
 
@@ -207,13 +210,14 @@ def _covariance(pose: tuple[np.ndarray, np.ndarray], rays: np.ndarray, points: n
         score = J[rows == cluster].T @ r[rows == cluster]
         meat += np.outer(score, score)
     groups = len(np.unique(clusters))
-    return bread @ meat @ bread * (groups / max(groups - 1, 1)) * small_sample_factor(groups)
+    ordinary = bread * float(r @ r) / max(2 * len(points) - 6, 1)  # two degrees of freedom a ray
+    return bread @ meat @ bread * (groups / max(groups - 1, 1)) * small_sample_factor(groups) + ordinary
 
 
 def small_sample_factor(units: int, level: float = 0.9545) -> float:
     """Variance factor ``(t / z)^2`` that makes a two-sigma interval from ``units`` independent units keep its
     ``level`` (the normal two-sigma level): Student's t quantile with ``units - 1`` degrees of freedom over the
-    normal one (1 for many units; 1.6 for 10, 19 for 2)."""
+    normal one (about 1 for many units; 1.35 for 10, 5.1 for 3, 49 for 2)."""
     from scipy.stats import norm, t
 
     q = 0.5 + level / 2
@@ -242,7 +246,7 @@ def _map_covariance(lmap: Map, names: list[str], weights: np.ndarray, pose: tupl
         lever = centre - np.asarray(image.projection_center())
         J = np.zeros((6, 6))
         J[:3, :3] = -R
-        J[3:, :3] = -np.array([[0.0, -lever[2], lever[1]], [lever[2], 0.0, -lever[0]], [-lever[1], lever[0], 0.0]])
+        J[3:, :3] = -skew(lever)
         J[3:, 3:] = np.eye(3)
         total += weight * J @ covariance @ J.T
     return total

@@ -9,8 +9,10 @@ by the model's own residual variance (its mean reprojection error is ``sigma * s
 pixel noise). A bundle adjustment needs a gauge (here three points held fixed) and its covariances depend on
 that choice; the one that matches how a map is compared with the world (the similarity that fits its camera
 centres best) is that fit itself: the seven similarity directions are removed from the poses' joint
-covariance as a least-squares fit of the centres would remove them, which no longer depends on the gauge the
-adjustment used.
+covariance as a least-squares fit of the centres would remove them, which no longer depends on a gauge of
+seven constraints. Three fixed points are nine (their triangle's shape too), so the result still leans a little
+on which three COLMAP picks: three other, random triplets changed the centre sigmas by at most 8 % on a
+textureless 11-panorama tour map and by < 0.1 % on the bundled sample's (2026-12-17).
 
 Covariances here are in each image's *world* tangent: the rotation vector ``rho`` of world_from_cam
 (``R_wc <- exp([rho]x) R_wc``, radians) and the camera centre. COLMAP's bundle-adjustment covariance is in the
@@ -69,7 +71,8 @@ def project_out(covariance: np.ndarray, gauge: np.ndarray, fitted: np.ndarray) -
 
 def pose_covariances(model: pycolmap.Reconstruction) -> dict[str, np.ndarray]:
     """Per registered image name, the 6x6 covariance of (world rotation, camera centre) in the model's units
-    (minimum-norm gauge, scaled by the residual variance); empty when the estimate fails (e.g. too few points)."""
+    (the similarity gauge taken off as above, scaled by the residual variance); empty when the estimate fails
+    (e.g. too few points)."""
     ids = sorted(image_id for image_id, image in model.images.items() if image.has_pose)
     if len(ids) < 3 or not model.points3D:
         return {}
