@@ -44,7 +44,7 @@ def _resect_first_image(tmp_path, shuffle: bool = False, keep: int | None = None
 def test_an_image_left_out_is_posed_against_the_points_and_gets_its_pairs_back(tmp_path):
     """Its pose comes back within a few mm / hundredths of a degree and its verified pairs rejoin the graph."""
     counts, left_out, poses, truth, graph, full = _resect_first_image(tmp_path, shuffle=False)
-    assert counts == {"tried": 1, "registered": 1}
+    assert counts == {"tried": 1, "registered": 1, "from_crossing_baselines": 0}
     R, t = poses[left_out]
     R_true, t_true = truth[left_out]
     assert np.linalg.norm(camera_center(R, t) - camera_center(R_true, t_true)) < 0.005
@@ -85,3 +85,35 @@ def test_centre_from_rays_finds_the_centre_among_outliers():
     found, mask = centre_from_rays(rays / np.linalg.norm(rays, axis=1, keepdims=True), points, R, max_error_deg=0.5)
     assert np.linalg.norm(found - centre) < 1e-6
     assert mask[:12].all() and not mask[12:].any()
+
+
+def test_an_image_without_tracks_is_placed_where_its_baselines_cross():
+    """Three posed cameras and a fourth with no 2D-3D points: its verified pairs' baseline directions from the
+    posed centres meet at its true centre; nearly parallel baselines or a pair that disagrees give no pose."""
+    from edm_sfm.geometry.poses import pose_from_center, relative_motion
+    from edm_sfm.sfm.resection import ResectionOptions, pose_from_directions
+    from edm_sfm.sfm.view_graph import Edge, ViewGraph
+
+    centres = {0: np.array([0.0, 0.0, 0.0]), 1: np.array([3.0, 0.1, 0.0]), 2: np.array([0.0, -0.1, 3.0]),
+               3: np.array([1.8, 0.05, 2.2])}
+    poses = {k: pose_from_center(look_rotation(0.7 * k, 0.02 * k, 0.0), c) for k, c in centres.items()}
+
+    def graph(pairs):
+        edges = {}
+        for i, j in pairs:
+            R, t = relative_motion(poses[i], poses[j])
+            edges[(i, j)] = Edge(i, j, R, t / np.linalg.norm(t), np.zeros((0, 2), np.uint32))
+        return ViewGraph({k: f"p{k}" for k in poses}, {k: (64, 32) for k in poses}, {}, edges)
+
+    posed = {k: poses[k] for k in (0, 1, 2)}
+    options = ResectionOptions()
+    pose = pose_from_directions(3, graph([(0, 3), (1, 3), (2, 3)]), posed, poses[3][0], options)
+    assert pose is not None and np.linalg.norm(camera_center(*pose) - centres[3]) < 1e-9
+    # 0 and 2 see 3 from directions 56 degrees apart: enough; an angle under min_crossing_deg is not
+    assert pose_from_directions(3, graph([(0, 3), (2, 3)]), posed, poses[3][0], options) is not None
+    narrow = ResectionOptions(min_crossing_deg=80.0)
+    assert pose_from_directions(3, graph([(0, 3), (2, 3)]), posed, poses[3][0], narrow) is None
+    wrong = graph([(0, 3), (1, 3), (2, 3)])
+    wrong.edges[(2, 3)].translation = -wrong.edges[(2, 3)].translation  # one pair says the opposite way
+    assert pose_from_directions(3, wrong, posed, poses[3][0], options) is None
+    assert pose_from_directions(3, graph([(0, 3), (1, 3)]), posed, None, options) is None  # no rotation

@@ -5,7 +5,8 @@ rotation averaging (Shonan + robust refinement) -> translation directions (MFAS,
 (union-find) -> baseline lengths from the tracks and a robust Pose3 pose graph on them (images the lengths do
 not reach wait for resection; with no lengths at all, the best pair alone seeds the model) -> ray triangulation ->
 bundle adjustment on bearings alternating with re-triangulation, track completion and outlier removal ->
-resection of the images left out (then the tracks and bundle adjustment again) -> gauge and metric scale ->
+resection of the images left out (against the 3D points, or where their pairs' baselines cross when they share
+no tracks; then the tracks and bundle adjustment again) -> gauge and metric scale ->
 a ``pycolmap.Reconstruction`` (EQUIRECTANGULAR cameras, trivial rigs and frames, points with tracks and colours).
 
 Gauge and metric scale: :mod:`edm_sfm.sfm.metric_scale`; the model: :mod:`edm_sfm.sfm.model_output`.

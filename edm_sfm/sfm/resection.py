@@ -30,7 +30,7 @@ import pycolmap
 from edm_sfm import sphere
 from edm_sfm.colmap.database import ErpDatabase
 from edm_sfm.geometry import rotation_angle_deg, triangulate_rays
-from edm_sfm.geometry.poses import pose_from_center, relative_motion
+from edm_sfm.geometry.poses import camera_center, pose_from_center, relative_motion
 from edm_sfm.sfm.tracks import Poses, Tracks, keypoint_tracks
 from edm_sfm.sfm.view_graph import ViewGraph
 
@@ -47,6 +47,9 @@ class ResectionOptions:
     min_centre_inliers: int = 8
     max_prior_deg: float = 15.0  # a pose further than this from the image's averaged rotation is not taken
     centre_iterations: int = 200  # RANSAC samples (pairs of rays) for the centre
+    # an image with too few 2D-3D points is placed where the baselines of its verified pairs with posed images
+    # cross (rotation averaging's rotation), when at least two of them meet at this angle and all agree
+    min_crossing_deg: float = 20.0
 
 
 def _cameras(database_path: str | os.PathLike) -> dict[int, pycolmap.Camera]:
@@ -134,6 +137,45 @@ def _angular_inliers(pose: tuple[np.ndarray, np.ndarray], rays: np.ndarray, poin
     return np.degrees(sphere.angle_between(points @ R.T + t, rays)) < max_error_deg
 
 
+def pose_from_directions(image: int, full: ViewGraph, poses: Poses, rotation: np.ndarray | None,
+                         options: ResectionOptions) -> tuple[np.ndarray, np.ndarray] | None:
+    """A pose for an image that shares too few tracks for :func:`pose_from_points`: ``rotation`` (rotation
+    averaging's) and the centre where the baselines of its verified pairs with posed images cross (least squares
+    over the lines from each posed centre along the pair's direction, which the posed centres put at the model's
+    scale). None unless two of the lines meet at ``min_crossing_deg`` or more, the centre lies ahead on every
+    line and every such pair agrees with the pose within ``max_edge_error_deg``."""
+    if rotation is None:
+        return None
+    origins, directions = [], []
+    for (i, j), edge in full.edges.items():
+        if image not in (i, j) or not edge.has_baseline:
+            continue
+        other = j if i == image else i
+        if other not in poses:
+            continue
+        R_other = poses[other][0]
+        # x_j = R x_i + t: centre of j seen from i is -R^T t, centre of i seen from j is t
+        seen = -edge.rotation.T @ edge.translation if other == i else edge.translation
+        origins.append(camera_center(*poses[other]))
+        directions.append(sphere.unit(R_other.T @ seen))
+    if len(directions) < 2:
+        return None
+    directions = np.array(directions)
+    cosines = np.clip(directions @ directions.T, -1.0, 1.0)
+    if np.degrees(np.arccos(cosines.min())) < options.min_crossing_deg:
+        return None
+    projectors = np.eye(3)[None] - directions[:, :, None] * directions[:, None, :]
+    centre = np.linalg.solve(projectors.sum(axis=0), np.einsum("kab,kb->a", projectors, np.array(origins)))
+    if np.any(np.einsum("ka,ka->k", centre - np.array(origins), directions) <= 0):
+        return None
+    pose = pose_from_center(rotation, centre)
+    trial = {**poses, image: pose}
+    pairs = [edge for (i, j), edge in full.edges.items() if image in (i, j) and i in trial and j in trial]
+    if not all(agrees(edge, trial, options.max_edge_error_deg) for edge in pairs):
+        return None
+    return pose
+
+
 def _candidate_rotations(image: int, full: ViewGraph, poses: Poses) -> list[np.ndarray]:
     """``image``'s rotation as each of its verified pairs with a posed image gives it."""
     others = [j if i == image else i for i, j in full.edges if image in (i, j)]
@@ -196,12 +238,19 @@ def resect_missing(database_path: str | os.PathLike, full: ViewGraph, graph: Vie
     ``rotations``: known rotations (in the model's frame) of some of them. Returns counts."""
     options = options or ResectionOptions()
     rotations = rotations or {}
-    tried, added = 0, []
+    tried, crossed, added = 0, 0, []
     cameras = _cameras(database_path)
     track_of = keypoint_tracks(tracks, {i: full.keypoints[i] for i in poses})  # of the images posed before
     for image in sorted(set(full.names) - set(poses) - set(skip)):
         pixels, points = correspondences(full, tracks, track_of, image)
         if len(pixels) < options.min_centre_inliers:
+            pose = pose_from_directions(image, full, poses, rotations.get(image), options)
+            if pose is not None:
+                log.debug("resection: %s placed where its pairs' baselines cross (%d 2D-3D points)",
+                          full.names[image], len(pixels))
+                poses[image] = pose
+                added.append(image)
+                crossed += 1
             continue
         tried += 1
         pose = pose_from_points(image, pixels, points, cameras[image], _candidate_rotations(image, full, poses),
@@ -220,4 +269,4 @@ def resect_missing(database_path: str | os.PathLike, full: ViewGraph, graph: Vie
     for (i, j), edge in full.edges.items():
         if (i in added or j in added) and i in poses and j in poses and agrees(edge, poses, options.max_edge_error_deg):
             graph.edges[(i, j)] = edge
-    return {"tried": tried, "registered": len(added)}
+    return {"tried": tried, "registered": len(added), "from_crossing_baselines": crossed}
