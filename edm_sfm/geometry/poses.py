@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from .so3 import rotation_angle_deg
+
 
 def as_rt(pose: Any) -> tuple[np.ndarray, np.ndarray]:
     """A cam_from_world pose as ``(R (3, 3), t (3,))`` float64 from ``(R, t)``, a 3x4 / 4x4 matrix or a
@@ -38,3 +40,16 @@ def relative_motion(cam_a_from_world: Any, cam_b_from_world: Any) -> tuple[np.nd
     Rb, tb = as_rt(cam_b_from_world)
     R = Rb @ Ra.T
     return R, tb - R @ ta
+
+
+def motions_agree(rotation_a: np.ndarray, rotation_b: np.ndarray, baseline_a: np.ndarray | None,
+                  baseline_b: np.ndarray | None, max_deg: float) -> bool:
+    """Two estimates of one relative motion agree: rotations within ``max_deg`` and, unless either has no
+    baseline (None: a pure rotation), the baseline directions too (a zero-length one agrees with nothing)."""
+    if rotation_angle_deg(rotation_a, rotation_b) > max_deg:
+        return False
+    if baseline_a is None or baseline_b is None:
+        return True
+    a, b = np.asarray(baseline_a, float), np.asarray(baseline_b, float)
+    norms = np.linalg.norm(a) * np.linalg.norm(b)
+    return bool(norms > 0 and np.degrees(np.arccos(np.clip(a @ b / norms, -1.0, 1.0))) <= max_deg)

@@ -23,7 +23,7 @@ import inspect
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import rotation_angle_deg
+from ..geometry.poses import motions_agree
 from ..geometry.two_view import RelativePose
 from ..geometry.verify import Verdict, VerifyOptions, verify_matches
 from .base import FeatureMatcher, Features, Matches, verify_pair, verify_traits
@@ -32,16 +32,13 @@ from .base import FeatureMatcher, Features, Matches, verify_pair, verify_traits
 AGREE_DEG = 5.0  # a part's own pose must be this close to the pooled one (as resection's pair check)
 
 
-def same_motion(a: RelativePose, b: RelativePose, max_deg: float) -> bool:
-    """Two relative poses of one pair agree: rotations within ``max_deg``, and the baseline directions too where
-    both have one (a pure rotation has none)."""
-    if a.rotation is None or b.rotation is None or rotation_angle_deg(a.rotation, b.rotation) > max_deg:
+def _same_motion(a: RelativePose, b: RelativePose) -> bool:
+    """Two verified poses of one pair agree within :data:`AGREE_DEG` (:func:`~edm_sfm.geometry.poses.motions_agree`;
+    a pure rotation has no baseline)."""
+    if a.rotation is None or b.rotation is None:
         return False
-    if a.status != "ok" or b.status != "ok":
-        return True
-    ta, tb = np.asarray(a.translation, float), np.asarray(b.translation, float)
-    norms = np.linalg.norm(ta) * np.linalg.norm(tb)
-    return bool(norms > 0 and np.degrees(np.arccos(np.clip(ta @ tb / norms, -1.0, 1.0))) <= max_deg)
+    return motions_agree(a.rotation, b.rotation, a.translation if a.status == "ok" else None,
+                         b.translation if b.status == "ok" else None, AGREE_DEG)
 
 
 def _accepted(cls_or_fn, options: dict) -> dict:
@@ -103,7 +100,7 @@ class UnionMatcher:
             if len(own) < min_inliers:
                 continue
             alone, own_verdict = verify_pair(part, own, max_error_deg, min_inliers, options)
-            if own_verdict.accepted and same_motion(alone, pose, AGREE_DEG):
+            if own_verdict.accepted and _same_motion(alone, pose):
                 verdict.stats["verified_alone_by"] = part.name
                 return pose, verdict
         reason = (f"failed: {pose.num_inliers} pooled inliers, but no part alone verifies the pair with that pose "

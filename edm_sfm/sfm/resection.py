@@ -30,7 +30,7 @@ import pycolmap
 from edm_sfm import sphere
 from edm_sfm.colmap.database import ErpDatabase
 from edm_sfm.geometry import rotation_angle_deg, triangulate_rays
-from edm_sfm.geometry.poses import camera_center, pose_from_center, relative_motion
+from edm_sfm.geometry.poses import camera_center, motions_agree, pose_from_center, relative_motion
 from edm_sfm.sfm.tracks import Poses, Tracks, keypoint_tracks
 from edm_sfm.sfm.view_graph import ViewGraph
 
@@ -84,12 +84,7 @@ def correspondences(full: ViewGraph, tracks: Tracks, track_of: dict[int, np.ndar
 def agrees(edge, poses: Poses, max_error_deg: float) -> bool:
     """The edge's relative pose against the posed cameras: rotation, and the baseline direction if it has one."""
     R, t = relative_motion(poses[edge.i], poses[edge.j])  # cam_j_from_cam_i
-    if rotation_angle_deg(edge.rotation, R) > max_error_deg:
-        return False
-    if not edge.has_baseline:
-        return True
-    norm = np.linalg.norm(t)
-    return bool(norm > 0 and np.degrees(np.arccos(np.clip(edge.translation @ t / norm, -1, 1))) <= max_error_deg)
+    return motions_agree(edge.rotation, R, edge.translation if edge.has_baseline else None, t, max_error_deg)
 
 
 def centre_from_rays(bearings: np.ndarray, points: np.ndarray, rotation: np.ndarray, max_error_deg: float,
