@@ -2,8 +2,8 @@
 
 The benchmarks themselves are :mod:`edm_sfm.bench`'s modules; their first docstring paragraph is the command's
 description. This module holds the ``bench`` group and the pipeline benchmarks (two-view, mappers, dense, whole
-tours, SIFT, verification, localisation); :mod:`.bench_models` those of the networks, :mod:`.bench_speed`
-the speed benchmarks.
+tours, SIFT, verification, localisation, hand-written code against libraries); :mod:`.bench_models` those of the
+networks, :mod:`.bench_speed` the speed benchmarks.
 """
 
 from __future__ import annotations
@@ -21,10 +21,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``bench`` and its benchmarks to the top-level subparsers."""
     bench = subparsers.add_parser(
         "bench", help="benchmarks that print numbers: two-view AUC, mappers, dense, whole tours, SIFT against "
-        "COLMAP's, verification, localisation",
+        "COLMAP's, verification, localisation, hand-written code against libraries",
         description="Benchmarks on datasets with ground truth; each prints a table (or JSON).")
     benches = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK", required=True)
-    for add in (_add_two_view, _add_sfm, _add_dense, _add_tour, _add_sift, _add_verify, _add_localize):
+    for add in (_add_two_view, _add_sfm, _add_dense, _add_tour, _add_sift, _add_verify, _add_localize,
+                _add_library):
         add(benches)
     bench_models.register(benches)
     bench_speed.register(benches)
@@ -358,4 +359,34 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     else:
         for key, value in summary.items():
             print(f"{key:>22}: {value:.4g}" if isinstance(value, float) else f"{key:>22}: {value}")
+    return 0
+
+
+def _add_library(benches: argparse._SubParsersAction) -> None:
+    from ..bench import library
+
+    p = benches.add_parser("library", parents=[common_parser()],
+                           help="the hand-written geometry against pycolmap, open3d, scipy and GTSAM",
+                           description=describe(library.__doc__) + " " + describe(library.__doc__, 1))
+    p.add_argument("--parts", default=",".join(library.PARTS),
+                   help="comma-separated subset of the parts (default %(default)s)")
+    p.add_argument("--quick", action="store_true", help="small sizes and one seed (a first look, the tests)")
+    p.add_argument("--data", type=Path, default=Path("../shared/data"),
+                   help="folder with sphorb_pairs/, stella_vslam_pair/, polyhaven_indoor/ for two-view-real "
+                   "(skipped when absent; default %(default)s)")
+    p.add_argument("--seeds", type=int, default=None, help="seeds of the synthetic parts (default 5, quick 1)")
+    p.add_argument("--matches", type=int, default=None, help="synthetic matches per pair (default 3000, quick 300)")
+    p.add_argument("--json", action="store_true", help="print one JSON document (the rows of each part)")
+    p.set_defaults(func=_cmd_library)
+
+
+def _cmd_library(args: argparse.Namespace) -> int:
+    from ..bench.library import PARTS, format_tables, run
+
+    parts = [x for x in args.parts.split(",") if x]
+    unknown = [x for x in parts if x not in PARTS]
+    if unknown or not parts:
+        raise InputError(f"--parts {args.parts}: choose from {', '.join(PARTS)}")
+    doc = run(parts, args.quick, args.data, args.seeds, args.matches)
+    print(json.dumps(doc, default=float) if args.json else format_tables(doc))
     return 0

@@ -190,7 +190,11 @@ _PLY_VERTEX = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"),
 
 
 def write_ply(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray | None = None) -> Path:
-    """Binary little-endian PLY (float32 x y z, uint8 red green blue), written atomically."""
+    """Binary little-endian PLY (float32 x y z, uint8 red green blue), written atomically.
+
+    Kept hand-written: 2-6x faster than open3d's ``write_point_cloud`` on 1e5-1e6 points, whose file holds doubles
+    (1.8x the bytes), and pycolmap writes only a ``Reconstruction`` (``edm-sfm bench library --parts ply``,
+    2026-12-17)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
@@ -214,6 +218,10 @@ def write_ply(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray | None =
 
 
 def write_points_ply(reconstruction: pycolmap.Reconstruction, path: str | os.PathLike) -> Path:
-    """The model's points3D as a coloured binary PLY (atomic: temp file + ``os.replace``)."""
-    xyz, rgb = points_arrays(reconstruction)
-    return write_ply(path, xyz, rgb)
+    """The model's points3D as a coloured binary PLY, :func:`write_ply`'s format, by pycolmap's ``export_PLY``
+    (atomic: temp file + ``os.replace``). (Replaced gathering the points in Python for :func:`write_ply`: the same
+    file, 20x faster, ``edm-sfm bench library --parts ply``, 2026-12-17.)"""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        reconstruction.export_PLY(str(tmp))
+    return path

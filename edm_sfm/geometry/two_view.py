@@ -158,7 +158,11 @@ def choose_by_cheirality(E: np.ndarray, bearings_a: np.ndarray, bearings_b: np.n
 
 
 def kabsch(bearings_a: np.ndarray, bearings_b: np.ndarray) -> np.ndarray:
-    """Least-squares rotation R with ``b_b ~ R b_a`` (batched over leading axes)."""
+    """Least-squares rotation R with ``b_b ~ R b_a`` (batched over leading axes).
+
+    Kept hand-written: batched over a RANSAC step's 128 minimal samples, 40x faster than a loop of scipy's
+    ``Rotation.align_vectors`` (which takes one set), and 5x faster on 2000 inliers, to 1e-14 of it
+    (``edm-sfm bench library --parts so3``, 2026-12-17)."""
     H = np.swapaxes(bearings_a, -1, -2) @ bearings_b  # sum_i a_i b_i^T
     U, _, Vt = np.linalg.svd(H)
     d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
@@ -269,6 +273,12 @@ def relative_pose(
     solver: str = "five-point",
 ) -> RelativePose:
     """Relative pose ``X_b = R X_a + t`` from bearing correspondences (N, 3) of any positive length.
+
+    Kept hand-written (pycolmap's 5-point hypothesis, then this module's refinement and rotation-only model), not
+    pycolmap's ``estimate_two_view_geometry`` on ERP cameras: that one called 4 of 14 real pure rotations PLANAR
+    with a false baseline (this solver 0 of 14) at twice the rotation error (median 0.019° vs 0.009°), and was 5x
+    slower at 60 % outliers; it is 1.3-5x faster at <= 30 %, at the same synthetic accuracy
+    (``edm-sfm bench library``, 2026-12-17).
 
     ``max_error_deg``: inlier threshold on the angular residuals (symmetric epipolar angle; angle between
     R b_a and b_b for the rotation-only model). The result is ``"pure_rotation"`` (t = 0) when the rotation

@@ -15,7 +15,7 @@ import gtsam
 import numpy as np
 
 from edm_sfm.geometry import rotation_angle_deg
-from edm_sfm.sfm.view_graph import ViewGraph, keep_nodes, largest_component
+from edm_sfm.sfm.view_graph import ViewGraph, components, keep_nodes, largest_component
 
 log = logging.getLogger(__name__)
 
@@ -39,29 +39,21 @@ def shonan_rotations(graph: ViewGraph, sigma_deg: float = 2.0) -> dict[int, np.n
 
 
 def chordal_rotations(graph: ViewGraph) -> dict[int, np.ndarray]:
-    """Chordal relaxation: least squares on ``R_j = R_ij R_i`` over the 3x3 matrices (the first node fixed to
-    the identity), each result projected onto SO(3). Linear, so it always answers; outliers bias it, which the
-    robust refinement then corrects."""
+    """Chordal relaxation: least squares on ``R_j = R_ij R_i`` over the 3x3 matrices, each result projected onto
+    SO(3), by GTSAM's ``InitializePose3.initializeOrientations`` (the smallest node of each connected component
+    fixed to the identity). Linear, so it always answers; outliers bias it, which the robust refinement then
+    corrects. (Replaced a dense numpy least squares: exact alike without noise, the same errors after the robust
+    refinement, 1.5-6x faster on 30-200 nodes, ``edm-sfm bench library --parts chordal``, 2026-12-17.)"""
     index = _index(graph)
-    n, first = len(index), min(index)
-    rows = []
+    unit, fixed = gtsam.noiseModel.Unit.Create(6), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
+    factors = gtsam.NonlinearFactorGraph()
     for (i, j), edge in graph.edges.items():
-        block = np.zeros((3, 3 * n))
-        block[:, 3 * index[j]:3 * index[j] + 3] = np.eye(3)
-        block[:, 3 * index[i]:3 * index[i] + 3] -= edge.rotation
-        rows.append(block)
-    a = np.vstack(rows)
-    free = np.ones(3 * n, bool)
-    free[3 * index[first]:3 * index[first] + 3] = False
-    b = -a[:, ~free] @ np.eye(3)  # move the fixed identity to the right-hand side (one system per column)
-    x = np.zeros((3 * n, 3))
-    x[~free] = np.eye(3)
-    x[free] = np.linalg.lstsq(a[:, free], b, rcond=None)[0]
-    out = {}
-    for image_id, k in index.items():
-        u, _, vt = np.linalg.svd(x[3 * k:3 * k + 3])
-        out[image_id] = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
-    return out
+        measured = gtsam.Pose3(gtsam.Rot3(edge.rotation.T), np.zeros(3))  # wRi^T wRj, see the module
+        factors.add(gtsam.BetweenFactorPose3(index[i], index[j], measured, unit))
+    for component in components(graph):
+        factors.add(gtsam.PriorFactorPose3(index[min(component)], gtsam.Pose3(), fixed))
+    values = gtsam.InitializePose3.initializeOrientations(factors)
+    return {image_id: values.atRot3(k).matrix().T for image_id, k in index.items()}
 
 
 def refine_rotations(graph: ViewGraph, initial: dict[int, np.ndarray], sigma_deg: float = 1.0,
