@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 
 from ..errors import InputError
-from . import bench_models, bench_speed
+from . import bench_models, bench_speed, export
 from .common import add_dense_arguments, common_parser, dense_options, describe
 
 
@@ -29,6 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         add(benches)
     bench_models.register(benches)
     bench_speed.register(benches)
+    export.register_bench(benches)  # `bench export`: its arguments are `export`'s, so it lives in cli/export.py
 
 
 def _add_two_view(benches: argparse._SubParsersAction) -> None:
