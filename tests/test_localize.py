@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -12,7 +13,7 @@ import pytest
 
 from edm_sfm.bench.localize import _error, bench_scene, summarize
 from edm_sfm.cli import main
-from edm_sfm.sfm.localize import localize, rms_radius, small_sample_factor
+from edm_sfm.sfm.localize import LocalizeOptions, localize, rms_radius, small_sample_factor
 from edm_sfm.sfm.map_uncertainty import pose_covariances
 from edm_sfm.sfm.pipeline import ReconstructOptions, reconstruct
 
@@ -47,6 +48,12 @@ def test_a_left_out_panorama_is_posed_where_it_was(sample, left_out):
     assert json.loads((map_dir / "localize" / "results.json").read_text())[0]["ok"]
 
 
+def test_the_pose_does_not_depend_on_the_verifying_threads(left_out):
+    map_dir, query = left_out
+    one, two = (localize(map_dir, [query], options=LocalizeOptions(workers=w), progress=False)[0] for w in (1, 2))
+    assert one["ok"] and one["cam_from_world"] == two["cam_from_world"] and one["matched_with"] == two["matched_with"]
+
+
 def test_an_unrelated_panorama_gets_a_reason_not_a_pose(left_out, tmp_path, capsys):
     map_dir, _ = left_out
     rng = np.random.default_rng(0)
@@ -74,7 +81,7 @@ def test_bench_localize_leave_one_out(sample, tmp_path):
     assert summary["queries"] == 2 and summary["localised"] == 2 and summary["right"] == 2, result
 
 
-def test_add_registers_the_query_in_a_new_model_and_keeps_the_old_poses(left_out):
+def test_add_registers_the_query_in_a_new_model_and_keeps_the_old_poses(left_out, sample):
     import pycolmap
 
     map_dir, query = left_out
@@ -82,7 +89,7 @@ def test_add_registers_the_query_in_a_new_model_and_keeps_the_old_poses(left_out
     assert record["ok"] and "_registration" not in record
     old = pycolmap.Reconstruction(str(map_dir / "sparse" / "0"))
     new = pycolmap.Reconstruction(str(map_dir / "localize" / "sparse" / "0"))
-    assert new.num_reg_images() == old.num_reg_images() + 1 and new.num_points3D() == old.num_points3D()
+    assert new.num_reg_images() == old.num_reg_images() + 1
     before = {im.name: np.asarray(im.cam_from_world().translation) for im in old.images.values()}
     for image in new.images.values():
         if image.name in before:
@@ -91,6 +98,33 @@ def test_add_registers_the_query_in_a_new_model_and_keeps_the_old_poses(left_out
             assert image.name == query.name and image.num_points3D >= 20
             centre = -image.cam_from_world().rotation.matrix().T @ np.asarray(image.cam_from_world().translation)
             assert np.linalg.norm(centre - np.asarray(record["centre"])) < 0.05
+    # new points from the query's matches with map keypoints that observed none, where the true depth says
+    new_ids = set(new.points3D) - set(old.points3D)
+    # measured: 140 new points, median relative depth error 1.0 %, 4 % of them above 10 %
+    assert len(new_ids) >= 50, len(new_ids)
+    errors = _depth_errors(new, new_ids, query.name, sample)
+    assert np.median(errors) < 0.02 and np.mean(errors > 0.1) < 0.1, (np.median(errors), np.mean(errors > 0.1))
+    assert all(new.points3D[i].track.length() >= 2 for i in new_ids)
+
+
+def _depth_errors(model, point_ids, name, sample) -> np.ndarray:
+    """Relative error of each point's distance from the panorama ``name``, against the true depth there
+    (the model aligned to the truth by the similarity of its camera centres)."""
+    from edm_sfm import sphere
+    from edm_sfm.geometry.poses import camera_center
+    from edm_sfm.geometry.similarity import align_sim3
+
+    names = [im.name for im in model.images.values()]
+    scale, R, t = align_sim3(np.array([model.find_image_with_name(n).projection_center() for n in names]),
+                             np.array([camera_center(*sample["poses"][n]) for n in names]))
+    depth = np.load(sample["out_dir"] / "depth" / f"{Path(name).stem}.npy")
+    Rq, tq = sample["poses"][name]
+    xyz = np.array([model.points3D[i].xyz for i in point_ids]) @ (scale * R).T + t
+    local = xyz @ Rq.T + tq
+    distance = np.linalg.norm(local, axis=1)
+    pixels = sphere.bearing_to_pixel(local / distance[:, None], depth.shape[1], depth.shape[0]).astype(int)
+    true = depth[pixels[:, 1] % depth.shape[0], pixels[:, 0] % depth.shape[1]]
+    return np.abs(distance - true) / true
 
 
 def test_a_map_made_by_colmap_itself_localises_with_images_given(left_out, tmp_path):

@@ -33,7 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--candidates", type=int, default=defaults.candidates, metavar="N",
                    help="match and verify the N map panoramas most like the query (default %(default)s)")
     p.add_argument("--add", action="store_true", help="also register the localised queries into a copy of the map, "
-                   "MAP/localize/sparse/0 (their 2D-3D inliers; bundle adjustment with the map's poses fixed)")
+                   "MAP/localize/sparse/0: their 2D-3D inliers, new points triangulated from their other "
+                   "verified matches, and a bundle adjustment with the map's poses fixed")
     p.add_argument("--json", action="store_true", help="one JSON object per query on stdout")
     p.set_defaults(func=_cmd_localize)
 

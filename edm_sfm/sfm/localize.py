@@ -24,8 +24,10 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import time
-from dataclasses import dataclass
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
@@ -62,6 +64,7 @@ class LocalizeOptions:
     # full size (2 px at 1024 wide: on bench localize's leave-one-out 12 mm median error, 17 mm at mapping's 4 px)
     max_error_px: float | None = None
     max_agree_deg: float = 5.0  # the pose must agree this well with one verified pair
+    workers: int = field(default_factory=lambda: min(os.cpu_count() or 1, 4))  # threads verifying candidates
 
 
 @dataclass
@@ -257,34 +260,54 @@ def _failed(name: str, reason: str, **extra) -> dict:
             "sigma_position": None, "sigma_rotation_deg": None, **extra}
 
 
+def verified_pairs(matching: _Matching, query: ImageInfo, options: LocalizeOptions
+                   ) -> tuple[list[tuple[int, str, object, Matches]], int, int]:
+    """The query's verified pairs with its candidate map panoramas ``(inliers, name, pose, inlier matches)``,
+    the number of candidates tried and the matching width. Matching runs here, one candidate after another; the
+    verifications (most of the time: their RANSACs, which release the GIL) run on ``workers`` threads beside it.
+    A verdict depends only on its pair, so the result does not depend on the number of threads. (Stopping at the
+    first ``top_k`` verified candidates instead was measured on the 30-panorama tour: 4.9 mm median error and 4
+    of 5 errors within two sigma, against 3.4 mm and 5 of 5 with all 20.)"""
+    names = matching.candidates(query, options.candidates)
+    mapping = matching.options  # the map's own matching and verification settings
+    jobs, width = [], query.width
+    with ThreadPoolExecutor(max(options.workers, 1)) as pool:
+        for name in names:
+            matches, width = matching.match(query, matching.lmap.infos[name])  # the query's width, each time
+            jobs.append((name, matches, pool.submit(verify_pair, matching.matcher, matches,
+                                                     mapping.max_error_px * 360.0 / width, mapping.min_inliers)))
+        verified = []
+        for name, matches, job in jobs:
+            pose, verdict = job.result()
+            if verdict.accepted:
+                verified.append((pose.num_inliers, name, pose, matches.select(pose.inliers)))
+    return verified, len(names), width
+
+
 def localize_one(lmap: Map, matching: _Matching, query: ImageInfo, options: LocalizeOptions) -> dict:
     """One query's record (see :func:`localize`)."""
     start = time.perf_counter()
     poses = {name: (image.cam_from_world().rotation.matrix(), np.asarray(image.cam_from_world().translation))
              for name, image in ((im.name, im) for im in lmap.model.images.values() if im.has_pose)}
-    verified = []
-    for name in matching.candidates(query, options.candidates):
-        matches, matching_width = matching.match(query, lmap.infos[name])  # the query's width: the same each time
-        threshold = lmap.options.max_error_px * 360.0 / matching_width
-        pose, verdict = verify_pair(matching.matcher, matches, threshold, lmap.options.min_inliers)
-        if verdict.accepted:
-            verified.append((pose.num_inliers, name, pose, matches.select(pose.inliers)))
+    verified, tried, matching_width = verified_pairs(matching, query, options)
     seconds_matching = time.perf_counter() - start
-    extra = {"matched_with": [], "correspondences": 0, "inliers": 0}
+    extra = {"matched_with": [], "correspondences": 0, "inliers": 0, "candidates_tried": tried}
     if not verified:
-        tried = min(len(lmap.infos), options.candidates)
         return _failed(query.name, f"no map panorama verified a pair with it (of {tried} tried)", **extra,
                        seconds=round(time.perf_counter() - start, 3))
     verified.sort(key=lambda v: -v[0])
     verified = verified[: options.top_k]
     extra["matched_with"] = [name for _, name, _, _ in verified]
-    pixels, point_ids, sources = [], [], []
+    pixels, point_ids, sources, unexplained = [], [], [], []
     for k, (_, name, _, inliers) in enumerate(verified):
         _, ids, tree = lmap.observations[name]
-        if not len(ids):
+        near = np.zeros(len(inliers.points_b), bool)
+        if len(ids):
+            distance, nearest = tree.query(inliers.points_b, distance_upper_bound=options.snap_px)
+            near = np.isfinite(distance)
+        unexplained.append((name, inliers.points_a[~near], inliers.points_b[~near]))  # new points for --add
+        if not near.any():
             continue
-        distance, nearest = tree.query(inliers.points_b, distance_upper_bound=options.snap_px)
-        near = np.isfinite(distance)
         pixels.append(inliers.points_a[near])
         point_ids.append(ids[nearest[near]])
         sources.append(np.full(int(near.sum()), k))
@@ -326,8 +349,9 @@ def localize_one(lmap: Map, matching: _Matching, query: ImageInfo, options: Loca
     R, t = found
     quaternion = pycolmap.Rotation3d(R).quat  # x, y, z, w
     _, first = np.unique(point_ids[inliers], return_index=True)  # one observation per 3D point
-    registration = {"name": query.name, "size": (query.width, query.height), "pose": found,
-                    "pixels": pixels[inliers][first], "point_ids": point_ids[inliers][first]}
+    registration = {"name": query.name, "path": query.path, "size": (query.width, query.height), "pose": found,
+                    "pixels": pixels[inliers][first], "point_ids": point_ids[inliers][first],
+                    "new_matches": unexplained, "max_error_deg": max_error_deg}
     return {"name": query.name, "ok": True, "reason": "ok",
             "cam_from_world": {"quaternion_wxyz": [float(quaternion[3]), *map(float, quaternion[:3])],
                                "translation": [float(v) for v in t]},
@@ -364,13 +388,13 @@ def localize(map_dir: str | Path, queries: list[str | Path], images: str | Path 
     out = lmap.folder / "localize"
     registrations = [r.pop("_registration") for r in results if "_registration" in r]
     if add:
-        from .map_update import add_queries
+        from .map_update import UpdateOptions, add_queries
 
         out.mkdir(parents=True, exist_ok=True)
         model_dir = lmap.folder / "sparse" / "0" if (lmap.folder / "sparse" / "0").is_dir() else lmap.folder
-        added = add_queries(model_dir, registrations, out)
-        logging.getLogger(__name__).info("added %d queries (%d observations) -> %s", added["added"],
-                                         added["observations"], added["model"])
+        added = add_queries(model_dir, registrations, out, UpdateOptions(snap_px=options.snap_px))
+        logging.getLogger(__name__).info("added %d queries (%d observations of map points, %d new points) -> %s",
+                                         added["added"], added["observations"], added["new_points"], added["model"])
     write_json(out / "results.json", results)
     with atomic_path(out / "poses.txt") as tmp:
         lines = [" ".join([r["name"], *(f"{v:.9g}" for v in r["cam_from_world"]["quaternion_wxyz"]),
