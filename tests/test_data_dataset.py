@@ -20,6 +20,7 @@ from edm_sfm.data.scenes import generate_scene
 from edm_sfm.data import textures as tx
 from edm_sfm.cli.data import histogram, register
 from edm_sfm.data.dataset import PairDataset
+from edm_sfm.data.pose_files import load_poses
 from edm_sfm.errors import InputError
 
 W, H = 192, 96
@@ -54,7 +55,7 @@ def test_scene_folder_layout(dataset) -> None:
     assert rec.num_images() == 3
     camera = next(iter(rec.cameras.values()))
     assert camera.model == pycolmap.CameraModelId.EQUIRECTANGULAR and list(camera.params) == [W, H]
-    poses = gen.load_poses(scene)
+    poses = load_poses(scene)
     centres = np.array([-R.T @ t for R, t in poses.values()])
     assert np.all((-centres[:, 1] >= 1.2) & (-centres[:, 1] <= 1.7))  # camera heights above the floor
     pairs = gen.read_pairs(scene / "pairs.txt")

@@ -115,7 +115,7 @@ def _dense_matcher(matcher: str, sample: dict, width: int, weights: Path | None)
 
 def _scene_sample(scene: Path) -> dict:
     """A data-engine scene folder in the shape :func:`make_sample` returns (images, depth, poses, mesh)."""
-    from ..data.generate import load_poses
+    from ..data.pose_files import load_poses
 
     if not (scene / "scene.ply").exists() or not (scene / "sparse").is_dir():
         raise InputError(f"{scene}: not a scene written by `edm-sfm data synth` (needs scene.ply and sparse/)")

@@ -35,7 +35,7 @@ def scene_parts(folder: Path) -> tuple[Path, dict | None]:
     """(images folder, true poses or None): a scene folder (images/ + sparse/) or a plain folder of images."""
     if (folder / "images").is_dir():
         if (folder / "sparse").is_dir():
-            from edm_sfm.data.generate import load_poses
+            from edm_sfm.data.pose_files import load_poses
 
             return folder / "images", load_poses(folder)
         return folder / "images", None

@@ -17,7 +17,7 @@ import numpy as np
 
 from edm_sfm.bench.sfm import MAPPERS, run_one, score
 from edm_sfm.bench.two_view import parse_matcher_spec
-from edm_sfm.data.generate import load_poses
+from edm_sfm.data.pose_files import load_poses
 from edm_sfm.errors import InputError
 from edm_sfm.fileio import safe_name
 from edm_sfm.images import scan_folder

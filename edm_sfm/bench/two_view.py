@@ -71,9 +71,9 @@ def pair_overlap(depth_a: np.ndarray, depth_b: np.ndarray, pose_a, pose_b) -> fl
 
 
 def _poses(scene: Path) -> dict:
-    from ..data.generate import scene_poses  # cv2 and the renderer's modules: only when benchmarking
+    from ..data.pose_files import load_poses
 
-    return scene_poses(scene)
+    return load_poses(scene)
 
 
 def _scenes(dataset: Path) -> list[Path]:

@@ -133,9 +133,9 @@ def _read(pair: Pair, matcher: str) -> tuple[np.ndarray, np.ndarray]:
 @functools.lru_cache(maxsize=64)
 def _scene_poses(scene: Path) -> dict:
     """The true poses of a scene, read once per scene."""
-    from ..data.generate import scene_poses
+    from ..data.pose_files import load_poses
 
-    return scene_poses(scene)
+    return load_poses(scene)
 
 
 def _true_pose(pair: Pair) -> tuple[np.ndarray, np.ndarray] | None:

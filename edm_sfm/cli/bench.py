@@ -347,7 +347,8 @@ def _add_localize(benches: argparse._SubParsersAction) -> None:
 
 def _cmd_localize(args: argparse.Namespace) -> int:
     from ..bench.localize import bench_scene, summarize
-    from ..data.generate import dataset_scenes, load_poses
+    from ..data.generate import dataset_scenes
+    from ..data.pose_files import load_poses
     from ..sfm.pipeline import ReconstructOptions
 
     scenes = dataset_scenes(args.dataset, args.scenes)

@@ -153,7 +153,8 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
 
 def _scene_pairs(scene: Path) -> list[tuple[str, str, float]]:
-    from ..data.generate import load_poses, pair_overlaps, read_pairs, write_pairs
+    from ..data.generate import pair_overlaps, read_pairs, write_pairs
+    from ..data.pose_files import load_poses
 
     if (scene / "pairs.txt").exists():
         return read_pairs(scene / "pairs.txt")
@@ -214,7 +215,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
     import cv2
 
     from ..data import correspondence as corr
-    from ..data.generate import load_poses
+    from ..data.pose_files import load_poses
 
     (scene_a, a), (scene_b, b) = _resolve(args.dataset, args.name_a), _resolve(args.dataset, args.name_b)
     if scene_a != scene_b:

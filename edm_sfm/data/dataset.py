@@ -15,7 +15,8 @@ import torch
 
 from edm_sfm import sphere
 from edm_sfm.data import correspondence as corr
-from edm_sfm.data.generate import read_pairs, scene_dirs, scene_poses
+from edm_sfm.data.generate import read_pairs, scene_dirs
+from edm_sfm.data.pose_files import load_poses
 from edm_sfm.errors import InputError
 from edm_sfm.geometry.poses import relative_motion
 
@@ -76,7 +77,7 @@ class PairDataset(torch.utils.data.Dataset):
         for scene in scene_dirs(self.root):
             chosen = [(scene, a, b, o) for a, b, o in read_pairs(scene / "pairs.txt") if o >= min_overlap]
             if chosen:
-                self._poses[scene] = scene_poses(scene)
+                self._poses[scene] = load_poses(scene)
                 self.pairs += chosen
         if not self.pairs:
             raise InputError(f"no pairs with overlap >= {min_overlap} under {self.root}")

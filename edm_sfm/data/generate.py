@@ -201,23 +201,3 @@ def dataset_scenes(root: str | os.PathLike, limit: int | None = None) -> list[Pa
     return scenes
 
 
-def scene_poses(scene_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """{image name: (R, t)} cam_from_world of a scene folder: its ``poses.json`` (the sample, rotation scenes)
-    or its ``sparse/`` COLMAP model (``data synth`` scenes); InputError if it has neither."""
-    if (Path(scene_dir) / "poses.json").exists():
-        return pose_files.load_poses(scene_dir)
-    if (Path(scene_dir) / "sparse").is_dir():
-        return load_poses(scene_dir)
-    raise InputError(f"{scene_dir}: no poses.json or sparse/ model with the true poses")
-
-
-def load_poses(scene_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """{image name: (R, t)} cam_from_world from the scene's ``sparse/`` COLMAP model."""
-    import pycolmap
-
-    rec = pycolmap.Reconstruction(str(Path(scene_dir) / "sparse"))
-    out = {}
-    for image in rec.images.values():
-        m = image.cam_from_world().matrix()
-        out[image.name] = (np.array(m[:, :3]), np.array(m[:, 3]))
-    return out

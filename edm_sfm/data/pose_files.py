@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from edm_sfm.data.mesh import WORLD_FRAME
+from edm_sfm.errors import InputError
 from edm_sfm.fileio import atomic_dir
 
 SCENE_EXTENT = "diagonal of the axis-aligned bounding box of the room, metres"
@@ -29,12 +30,35 @@ def poses_document(names: list[str], poses: list[tuple[np.ndarray, np.ndarray]],
     }
 
 
-def load_poses(out_dir: str | os.PathLike) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def load_poses(scene_dir: str | os.PathLike) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The true poses of a scene folder, {image name: (R (3, 3), t (3,))} cam_from_world: its ``poses.json`` (the
+    sample, rotation scenes) or its ``sparse/`` COLMAP model (``data synth`` scenes); InputError if it has
+    neither."""
+    if (Path(scene_dir) / "poses.json").exists():
+        return read_poses_json(scene_dir)
+    if (Path(scene_dir) / "sparse").is_dir():
+        return read_model_poses(Path(scene_dir) / "sparse")
+    raise InputError(f"{scene_dir}: no poses.json or sparse/ model with the true poses")
+
+
+def read_poses_json(out_dir: str | os.PathLike) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """``poses.json`` of a sample folder -> {image name: (R (3, 3), t (3,))}, cam_from_world."""
     doc = json.loads((Path(out_dir) / "poses.json").read_text())
     return {name: (np.array(e["cam_from_world"]["rotation"], np.float64),
                    np.array(e["cam_from_world"]["translation"], np.float64))
             for name, e in doc["images"].items()}
+
+
+def read_model_poses(model_dir: str | os.PathLike) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """{image name: (R, t)} cam_from_world of the registered images of a COLMAP model folder."""
+    import pycolmap
+
+    out = {}
+    for image in pycolmap.Reconstruction(str(model_dir)).images.values():
+        if image.has_pose:
+            m = image.cam_from_world().matrix()
+            out[image.name] = (np.array(m[:, :3]), np.array(m[:, 3]))
+    return out
 
 
 def write_gt_model(path: str | Path, names: list[str], poses: list[tuple[np.ndarray, np.ndarray]],
