@@ -1,11 +1,11 @@
 """Dense-mapping benchmark on the bundled synthetic sample (true mesh, depth and poses known).
 
-``edm-sfm bench dense [--weights W] [--json]``: reconstruct the sample with SIFT (COLMAP incremental), run
+``edm-sfm bench dense [--weights W] [--json]``: reconstruct the sample with ``reconstruct``'s defaults, run
 ``dense`` with EDM on that model, align the model to the truth by a Sim(3) of the camera centres, then
 measure against the true mesh: accuracy (distance of points to the surface: median and 90th
 percentile), completeness (fraction of surface samples within 5 cm of a point), per-panorama depth
-AbsRel against the rendered depth, points per minute — for the dense cloud and for the sparse SIFT
-points. With ``--json`` the last line is one JSON object (``completeness``, ``accuracy_median_m``,
+AbsRel against the rendered depth, points per minute — for the dense cloud and for the sparse points.
+With ``--json`` the last line is one JSON object (``completeness``, ``accuracy_median_m``,
 ``points``, ...). ``--matcher oracle`` replaces EDM by the true correspondences (from the rendered depth and
 poses) at the same resolution: the ceiling of the dense stage itself, whatever the matcher. ``--scene DIR``
 measures on a scene written by ``edm-sfm data synth`` instead (e.g. one with ``--finish textureless``), on
@@ -160,7 +160,7 @@ def run_dense_bench(work: Path, weights: Path | None, progress: bool = False, ma
     import open3d as o3d
 
     from ..dense.pipeline import DenseOptions, dense_reconstruct
-    from ..sfm.pipeline import reconstruct
+    from ..sfm.pipeline import ReconstructOptions, reconstruct
 
     sample = make_sample(work / "sample")
     out = work / "reconstruction"
@@ -188,7 +188,8 @@ def run_dense_bench(work: Path, weights: Path | None, progress: bool = False, ma
         "depth_absrel": depth_absrel(out / "dense" / "depth", sample["out_dir"] / "depth", scale),
         "points_per_minute": dense["points_per_minute"],
         "dense_seconds": sum(dense["timings_s"].values()),
-        "sparse": surface_metrics(sparse_points, sample["out_dir"] / "scene.ply", centres=truth),
+        "sparse": {**surface_metrics(sparse_points, sample["out_dir"] / "scene.ply", centres=truth),
+                   "matcher": f"{ReconstructOptions().matcher} + {ReconstructOptions().mapper}"},
         "matcher": matcher,
         "epipolar_radius": dense_options.epipolar_radius,
     }
@@ -197,7 +198,7 @@ def run_dense_bench(work: Path, weights: Path | None, progress: bool = False, ma
 def format_table(result: dict) -> str:
     rows = [(f"dense ({result.get('matcher', 'edm')})", result)]
     if "sparse" in result:
-        rows.append(("sparse (SIFT + COLMAP)", result["sparse"]))
+        rows.append((f"sparse ({result['sparse'].get('matcher', 'reconstruct defaults')})", result["sparse"]))
     lines = [f"{'points':<24} {'count':>9} {'acc. median':>12} {'acc. p90':>10} {'complete @5cm':>14} "
              f"{'of visible':>11}"]
     for label, r in rows:
