@@ -11,7 +11,8 @@ slivers between the horizon views' corners and the polar views (N = 6: 99.6 %) t
 
 - ``colmap-pinhole``: ``DEST/images/<stem>__<view>.jpg`` and ``DEST/sparse/0`` (PINHOLE cameras, one per
   view direction, in one rig: each panorama is a frame of it), the 3D points with their observations in the
-  views where they fall; ``DEST/masks/`` when the map masked a tripod (COLMAP style, 0 = ignore);
+  views where they fall; ``DEST/masks/`` with the masks the map was matched with (a detected tripod, the nadir
+  cap, the user's masks; COLMAP style, 0 = ignore);
 - ``nerfstudio``: the same views and ``DEST/transforms.json`` (camera-to-world in OpenGL axes: x right, y up,
   z back; ``fl_x fl_y cx cy w h``, ``mask_path`` with the masks) and ``ply_file_path``; with ``--views erp``,
   ``camera_model: EQUIRECTANGULAR`` over copies of the panoramas in ``DEST/images/``, with ``fl_x = cx = w/2``,
@@ -48,7 +49,7 @@ from .colmap.mapping import write_model, write_ply, write_points_ply
 from .errors import InputError
 from .fileio import safe_name, write_json
 from .geometry.poses import camera_center
-from .images import read_rgb
+from .images import ImageInfo, load_mask, nadir_mask, read_rgb
 from .sphere import CUBE_FACES, bearing_to_pixel, look_rotation, pinhole_intrinsics, pinhole_view
 from .viz import write_rgb
 
@@ -161,9 +162,9 @@ def export(out: str | Path, dest: str | Path, fmt: str = "colmap-pinhole", views
         xyz, rgb, total = _dense_subset(dense_cloud, max_points)
         write_ply(cloud, xyz, rgb)
         chosen = Points(xyz, rgb, {} if views == "erp" else _dense_visibility(model, out, xyz))
-    mask = _camera_fixed(out)
+    masks = _Masks(out)
     if views == "erp":
-        return {**_equirect(model, images, dest, mask, cloud.name, progress), "points_source": total}
+        return {**_equirect(model, images, dest, masks, cloud.name, progress), "points_source": total}
 
     K = pinhole_intrinsics((size, size), fov_deg)
     exported = pycolmap.Reconstruction()
@@ -185,8 +186,8 @@ def export(out: str | Path, dest: str | Path, fmt: str = "colmap-pinhole", views
         rgb = read_rgb(images / pano.name)
         pose = pano.cam_from_world()
         R_pano, t_pano = np.asarray(pose.rotation.matrix()), np.asarray(pose.translation)
-        kept = None if mask is None else cv2.resize(mask, (rgb.shape[1], rgb.shape[0]),
-                                                    interpolation=cv2.INTER_NEAREST)[..., None].repeat(3, axis=2)
+        kept = masks.keep(pano.name, rgb.shape[1], rgb.shape[0])
+        kept = None if kept is None else kept[..., None].repeat(3, axis=2)
         for view in rig:
             name = f"{stem}__{view.name}.jpg"
             picture, _ = pinhole_view(rgb, view.erp_from_view, (size, size), fov_deg, cv2.INTER_CUBIC)
@@ -218,9 +219,29 @@ def _panoramas(model: pycolmap.Reconstruction) -> list[pycolmap.Image]:
     return sorted((im for im in model.images.values() if im.has_pose), key=lambda im: im.name)
 
 
-def _camera_fixed(out: Path) -> np.ndarray | None:
-    path = out / "masks" / "camera_fixed.png"
-    return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
+class _Masks:
+    """The keep-masks the map was matched with, per panorama (uint8, 255 = use, 0 = ignore, COLMAP style): the
+    user's mask folder, the nadir cap and the detected camera-fixed content (``OUT/masks/camera_fixed.png``),
+    combined as ``reconstruct`` combines them; None for a panorama without any."""
+
+    def __init__(self, out: Path):
+        report = out / "report.json"
+        options = json.loads(report.read_text()).get("options", {}) if report.is_file() else {}
+        self.mask_dir, self.nadir_deg = options.get("mask_dir"), options.get("mask_nadir")
+        path = out / "masks" / "camera_fixed.png"
+        self.fixed = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
+
+    def keep(self, name: str, width: int, height: int) -> np.ndarray | None:
+        mask = None
+        if self.mask_dir and Path(self.mask_dir).is_dir():
+            mask = load_mask(self.mask_dir, ImageInfo(name, Path(self.mask_dir) / name, width, height))
+        if self.nadir_deg:
+            nadir = nadir_mask(width, height, self.nadir_deg)
+            mask = nadir if mask is None else mask & nadir
+        if self.fixed is not None:
+            fixed = cv2.resize(self.fixed, (width, height), interpolation=cv2.INTER_NEAREST) > 0
+            mask = fixed if mask is None else mask & fixed
+        return None if mask is None else mask.astype(np.uint8) * 255
 
 
 def _sparse_points(model: pycolmap.Reconstruction) -> Points:
@@ -375,7 +396,7 @@ def _transforms(frames: list[dict], K: np.ndarray, size: int, ply_name: str) -> 
             "h": size, "k1": 0.0, "k2": 0.0, "p1": 0.0, "p2": 0.0, "ply_file_path": ply_name, "frames": out}
 
 
-def _equirect(model: pycolmap.Reconstruction, images: Path, dest: Path, mask: np.ndarray | None, ply_name: str,
+def _equirect(model: pycolmap.Reconstruction, images: Path, dest: Path, masks: _Masks, ply_name: str,
               progress: bool) -> dict:
     """transforms.json with ``camera_model: EQUIRECTANGULAR`` over copies of the panoramas (and their masks)."""
     frames = []
@@ -390,10 +411,10 @@ def _equirect(model: pycolmap.Reconstruction, images: Path, dest: Path, mask: np
                  "transform_matrix": camera_to_world_opengl(pose.rotation.matrix(), pose.translation).tolist(),
                  "fl_x": width / 2.0, "fl_y": float(height), "cx": width / 2.0, "cy": height / 2.0,
                  "w": width, "h": height}
-        if mask is not None:
+        if (mask := masks.keep(pano.name, width, height)) is not None:
             path = dest / "masks" / f"{pano.name}.png"
             path.parent.mkdir(parents=True, exist_ok=True)
-            cv2.imwrite(str(path), cv2.resize(mask, (width, height), interpolation=cv2.INTER_NEAREST))
+            cv2.imwrite(str(path), mask)
             entry["mask_path"] = f"masks/{pano.name}.png"
         frames.append(entry)
     document: dict = {"camera_model": "EQUIRECTANGULAR"}

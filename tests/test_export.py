@@ -223,3 +223,32 @@ def test_bench_export_prints_the_checks(model, capsys):
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["camera_model"] == "EQUIRECTANGULAR" and result["disk_mb"] > 0 and result["seconds"] > 0
     assert math.isfinite(result["nerfstudio_ray_error_deg"]) and result["frame_files_wrong"] == 0
+
+
+def test_masks_follow_the_maps_own_nadir_cap_and_user_masks(model, tmp_path):
+    """The views' masks are the masks the map was matched with: its --mask-nadir cap and its --masks folder."""
+    import cv2
+
+    out, images = model
+    copy = tmp_path / "rec"
+    shutil.copytree(out, copy)
+    user = tmp_path / "user_masks"
+    user.mkdir()
+    first = sorted(p.name for p in images.iterdir())[0]
+    blocked = np.full((256, 512), 255, np.uint8)
+    blocked[:, 64:192] = 0  # a quarter of the first panorama's longitudes, centred on a side face
+    cv2.imwrite(str(user / f"{first}.png"), blocked)
+    report = json.loads((copy / "report.json").read_text())
+    report["options"].update({"mask_nadir": 30.0, "mask_dir": str(user)})
+    write_json(copy / "report.json", report)
+    export(copy, tmp_path / "d", views="cube", size=64, progress=False)
+    masks = tmp_path / "d" / "masks"
+    stems = sorted({p.name.split("__")[0] for p in masks.iterdir()})
+    assert len(stems) == 5  # every panorama has the nadir cap
+    down = cv2.imread(str(masks / f"{stems[1]}__down.jpg.png"), cv2.IMREAD_GRAYSCALE)
+    front = cv2.imread(str(masks / f"{stems[1]}__front.jpg.png"), cv2.IMREAD_GRAYSCALE)
+    # a 30 degree cap in a 90 degree face: a disc of radius tan 30 / tan 45 of the half-width, 26 % of the face
+    assert down[32, 32] == 0 and down[0, 0] == 255 and 0.2 < (down == 0).mean() < 0.32 and (front == 255).all()
+    blocked_views = [(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) == 0).mean()
+                     for p in sorted(masks.glob(f"{stems[0]}__*.png")) if "down" not in p.name and "up" not in p.name]
+    assert max(blocked_views) > 0.9  # the user's mask covers one side face of the first panorama
