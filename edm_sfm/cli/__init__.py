@@ -13,13 +13,14 @@ import sys
 
 from .. import __version__
 from ..errors import InputError
-from . import bench, data, demo, dense, export, export_weights, localize, match, reconstruct, train
+from . import bench, data, demo, dense, export, export_weights, localize, match, reconstruct, train, view
 
 EPILOG = """examples:
   edm-sfm demo                                  reconstruct the bundled synthetic sample, print accuracy
   edm-sfm reconstruct scans/flat out/flat       panoramas -> out/flat/{database.db,sparse/0,points.ply,report.json}
   edm-sfm reconstruct video_frames out --pairs sequential --window 8 --max-size 2048
   edm-sfm match a.jpg b.jpg --out viz.png       draw the matches of one pair
+  edm-sfm view out/flat --serve                 look at it: out/flat/viewer/index.html, out/flat/report.html
 
 Images are equirectangular panoramas (width = 2 x height). Poses follow COLMAP: cam_from_world,
 camera x right, y down, z forward; the model opens in COLMAP's GUI (File > Import model)."""
@@ -33,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"edm-sfm {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for command in (reconstruct, match, localize, export, demo, dense, data, train, export_weights, bench):
+    for command in (reconstruct, match, localize, view, export, demo, dense, data, train, export_weights, bench):
         command.register(sub)
     return parser
 

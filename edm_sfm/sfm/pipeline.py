@@ -397,7 +397,18 @@ def _reconstruct(infos: list[ImageInfo], images: Path, out: Path, options: Recon
         report["no_model_reason"] = mapper_stats.get("reason") or f"{options.mapper} built no model"
         _remove_model(out)  # an earlier run's model must not look like this run's
     write_json(out / "report.json", report)
+    _write_html_report(out)
     if reconstruction is None:
         log.warning("no model (%s): see %s for the verified pairs", report["no_model_reason"], out / "database.db")
     return report
+
+
+def _write_html_report(out: Path) -> None:
+    """``OUT/report.html`` (:mod:`edm_sfm.viewer.report`); a failure only warns, the reconstruction stands."""
+    try:
+        from ..viewer.report import write_report
+
+        write_report(out)
+    except Exception as error:  # the report is a convenience, never a reason to fail the run
+        log.warning("could not write %s: %s", out / "report.html", error)
 
