@@ -13,7 +13,7 @@ import sys
 
 from .. import __version__
 from ..errors import InputError
-from . import bench, data, demo, dense, export, export_weights, localize, match, reconstruct, train, view
+from . import bench, data, demo, dense, export, export_weights, frames, localize, match, reconstruct, train, view
 
 EPILOG = """examples:
   edm-sfm demo                                  reconstruct the bundled synthetic sample, print accuracy
@@ -34,7 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"edm-sfm {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for command in (reconstruct, match, localize, view, export, demo, dense, data, train, export_weights, bench):
+    for command in (reconstruct, frames, match, localize, view, export, demo, dense, data, train, export_weights,
+                    bench):
         command.register(sub)
     return parser
 
