@@ -14,6 +14,7 @@ from .dense import run_dense
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``reconstruct`` to the top-level subparsers."""
     from ..matching import MATCHERS
+    from ..matching.pairs import STRATEGIES
     from ..sfm.pipeline import MAPPERS, POSE_GRAPH_LOSSES, ReconstructOptions
 
     defaults = ReconstructOptions()
@@ -46,10 +47,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="do not detect camera-fixed content (a tripod, a hand, a logo: the same pixels in every "
                    "panorama, which would match itself) to ignore; by default it is found from the panoramas "
                    "(at least 4) and written to OUT/masks/camera_fixed.png, its extent to report.json")
-    p.add_argument("--pairs", choices=("exhaustive", "sequential"), default=defaults.pairs,
-                   help="which pairs to match (default %(default)s)")
+    p.add_argument("--pairs", choices=STRATEGIES, default=defaults.pairs,
+                   help="which pairs to match (default %(default)s): exhaustive: every pair (N(N-1)/2); sequential: "
+                   "frames of a video at most --window apart, plus --loops; retrieval: each panorama's --top-k most "
+                   "similar ones, by a VLAD descriptor of its own local features (vocabulary learnt from this "
+                   "capture, nothing downloaded; unchanged by a turn of the camera)")
     p.add_argument("--window", type=int, default=None,
                    help=f"with --pairs sequential: match frames at most this far apart (default {defaults.window})")
+    p.add_argument("--top-k", type=int, default=None, metavar="K",
+                   help=f"with --pairs retrieval: match each panorama with its K most similar ones, K*N/2 to K*N "
+                   f"pairs (default {defaults.top_k}: on a 200-panorama empty-home walk-through 94-98 %% of them "
+                   "overlap by 0.3 or more; on 60 of its panoramas with sift 357 pairs instead of 1770 placed the "
+                   "same 19 right, see the README)")
+    p.add_argument("--loops", type=int, default=None, metavar="K",
+                   help="with --pairs sequential: also match each frame with its K most similar frames outside the "
+                   f"window, by the ranking of --pairs retrieval (loop closures; default {defaults.loops}: none)")
     p.add_argument("--cell-size", type=float, default=defaults.cell_size, metavar="PX",
                    help="merge match locations within cells of this size into one keypoint (default %(default)s)")
     p.add_argument("--max-error", type=float, default=defaults.max_error_px, metavar="PX",
@@ -74,12 +86,14 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     from ..dense.pipeline import DenseOptions
     from ..sfm.pipeline import ReconstructOptions, reconstruct
 
-    if args.window is not None and args.pairs != "sequential":
-        raise InputError(f"--window {args.window}: only with --pairs sequential")
+    for flag, value, strategy in (("--window", args.window, "sequential"), ("--loops", args.loops, "sequential"),
+                                  ("--top-k", args.top_k, "retrieval")):
+        if value is not None and args.pairs != strategy:
+            raise InputError(f"{flag} {value}: only with --pairs {strategy}")
     for flag, value in (("--scale-from", args.scale_from), ("--pose-graph-loss", args.pose_graph_loss)):
         if value is not None and args.mapper != "gtsam":
             raise InputError(f"{flag} {value}: only with --mapper gtsam (not {args.mapper})")
-    given = {"window": args.window, "pose_graph_loss": args.pose_graph_loss}
+    given = {"window": args.window, "top_k": args.top_k, "loops": args.loops, "pose_graph_loss": args.pose_graph_loss}
     options = ReconstructOptions(
         matcher=args.matcher, mapper=args.mapper, max_size=args.max_size or None, mask_dir=args.masks,
         mask_nadir=args.mask_nadir, pairs=args.pairs, cell_size=args.cell_size, auto_mask=args.auto_mask,

@@ -45,7 +45,7 @@ from ..geometry.poses import camera_center
 from ..images import ImageInfo, nadir_mask, scan_paths
 from ..matching import load_matcher
 from ..matching.base import FeatureMatcher, Matches, verify_pair
-from ..matching.sift import mutual_ratio_matches
+from ..matching.retrieval import rank_descriptors, vote_ranking
 from .pipeline import FeatureStore, ReconstructOptions, _ImageCache, match_pair
 from .map_uncertainty import pose_covariances
 from .resection import ResectionOptions, agrees, pose_from_points
@@ -159,17 +159,13 @@ class _Matching:
         if self.map_store is None or len(names) <= count:
             return names
 
-        def strongest(features):  # of a union's features, the first extractor's (one descriptor space)
-            features = features.group(0)
-            return features.descriptors[np.argsort(-features.scores, kind="stable")[:RANK_FEATURES]]
-
         self._mask(query)
-        mine = strongest(self.query_store.get(query))
-        votes = []
+        mine = rank_descriptors(self.query_store.get(query), RANK_FEATURES)  # edm_sfm.matching.retrieval
+        others = []
         for name in names:
             self._mask(self.lmap.infos[name])
-            votes.append(len(mutual_ratio_matches(mine, strongest(self.map_store.get(self.lmap.infos[name])), 1.0)[0]))
-        return [names[k] for k in np.argsort(-np.asarray(votes), kind="stable")[:count]]
+            others.append(rank_descriptors(self.map_store.get(self.lmap.infos[name]), RANK_FEATURES))
+        return [names[k] for k in vote_ranking(mine, others, count)]
 
     def _mask(self, info: ImageInfo) -> None:
         if info.name not in self.masks and (mask := self.lmap.mask(info)) is not None:

@@ -27,7 +27,8 @@ from ..fileio import safe_name, write_json
 from ..geometry.verify import failure_kind
 from ..images import ImageInfo, load_mask, mask_lookup, nadir_mask, read_rgb, scan_folder
 from ..masking import CameraFixedMask, detect_camera_fixed
-from ..matching import load_matcher, select_pairs
+from ..matching import load_matcher, retrieval, select_pairs
+from ..matching.pairs import needs_scores
 from ..matching.base import FeatureMatcher, Features, Matcher, Matches, verify_pair
 from .metric_scale import parse_scale_from
 from .resume import OutLock, check_out_dir, matching_settings, reconcile
@@ -56,6 +57,8 @@ class ReconstructOptions:
     auto_mask: bool = True  # detect camera-fixed content (tripod, hand, logo) and ignore it (edm_sfm.masking)
     pairs: str = "exhaustive"
     window: int = 5
+    top_k: int = 10  # --pairs retrieval: each panorama's most similar ones (edm_sfm.matching.retrieval)
+    loops: int = 0  # --pairs sequential: each frame's most similar ones outside the window (loop closures)
     cell_size: float = 1.0  # keypoint quantisation cell, pixels of the original image
     max_error_px: float = 2.0  # two-view inlier threshold, pixels at the matching resolution
     min_inliers: int = 15
@@ -240,6 +243,18 @@ def _database_pair_statistics(db: ErpDatabase) -> dict:
     return {**counts, "median_inliers": float(np.median(inliers)) if inliers else 0.0}
 
 
+def pair_scores(infos: list[ImageInfo], store: FeatureStore | None, folder: Path, cache: _ImageCache,
+                masks: dict[str, np.ndarray], progress: bool = True) -> np.ndarray:
+    """(N, N) similarities of the panoramas (:func:`edm_sfm.matching.retrieval.similarity`) from the matcher's
+    per-image features, or SIFT's for a matcher without them (EDM)."""
+    if store is None:
+        store = FeatureStore(load_matcher("sift"), folder, cache, masks)
+    features = [store.get(info) for info in tqdm(infos, desc="features (retrieval)", unit="image",
+                                                 disable=not progress)]
+    return retrieval.similarity([retrieval.rank_descriptors(f) for f in features],
+                                [retrieval.rank_descriptors(f, retrieval.VLAD_FEATURES) for f in features])
+
+
 def match_into_database(
     infos: list[ImageInfo], database_path: Path, options: ReconstructOptions, progress: bool = True
 ) -> dict:
@@ -247,18 +262,22 @@ def match_into_database(
     ``selected``, ``matched`` (this run; the rest were already in the database), over the whole
     database, ``ok``, ``pure_rotation``, ``failed`` and ``median_inliers``, and ``failure_reasons``: this run's
     rejected pairs by reason (e.g. ``{"N inliers not above chance": 3}``)."""
-    pairs = select_pairs(len(infos), options.pairs, options.window)
     matcher = load_matcher(options.matcher, **options.matcher_options)
     masks = _masks(infos, options)
     cache = _ImageCache(options.max_size)
+    folder = Path(database_path).parent / "features"
+    store = FeatureStore(matcher, folder, cache, masks) if isinstance(matcher, FeatureMatcher) else None
+    scores, started = None, time.perf_counter()
+    if needs_scores(options.pairs, options.loops):
+        scores = pair_scores(infos, store, folder, cache, masks, progress)
+    retrieval_s = time.perf_counter() - started
+    pairs = select_pairs(len(infos), options.pairs, options.window, options.top_k, options.loops, scores)
     with ErpDatabase(database_path) as db:
         ids = [db.add_image(info.name, info.width, info.height) for info in infos]
         quantizer = KeypointQuantizer.from_database(db, options.cell_size)
         done = set(db.pairs())
         todo = [(i, j) for i, j in pairs if tuple(sorted((ids[i], ids[j]))) not in done]
-        store = None
-        if isinstance(matcher, FeatureMatcher):
-            store = FeatureStore(matcher, Path(database_path).parent / "features", cache, masks)
+        if store is not None:
             needed = sorted({k for pair in todo for k in pair})
             for k in tqdm(needed, desc=f"features ({options.matcher})", unit="image", disable=not progress):
                 store.get(infos[k])
@@ -276,6 +295,8 @@ def match_into_database(
                 reasons[failure_kind(reason)] += 1
         counts = {"selected": len(pairs), "matched": len(todo), **_database_pair_statistics(db),
                   "failure_reasons": dict(reasons.most_common())}
+        if scores is not None:
+            counts["retrieval_seconds"] = round(retrieval_s, 3)  # features of every panorama and the ranking
         if store is not None:
             counts["features_extracted"] = store.extracted
         return counts
@@ -312,6 +333,10 @@ def check_options(options: ReconstructOptions) -> None:
             raise InputError(f"{flag} {value}: must be above 0 pixels")
     if options.window < 1:
         raise InputError(f"--window {options.window}: must be at least 1")
+    if options.top_k < 1:
+        raise InputError(f"--top-k {options.top_k}: must be at least 1")
+    if options.loops < 0:
+        raise InputError(f"--loops {options.loops}: must be at least 0")
     if options.mask_dir is not None:
         mask_dir = Path(options.mask_dir)
         if not mask_dir.is_dir():
