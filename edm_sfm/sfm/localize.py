@@ -151,6 +151,7 @@ class _Matching:
             self.query_store = FeatureStore(self.matcher, lmap.folder / "localize" / "features", self.query_cache,
                                             self.masks)
         self.lmap, self.options = lmap, options
+        self._ranked: list[np.ndarray] | None = None
 
     def candidates(self, query: ImageInfo, count: int) -> list[str]:
         """The ``count`` map panoramas most like the query: mutual nearest neighbours among the strongest
@@ -161,11 +162,17 @@ class _Matching:
 
         self._mask(query)
         mine = rank_descriptors(self.query_store.get(query), RANK_FEATURES)  # edm_sfm.matching.retrieval
-        others = []
-        for name in names:
-            self._mask(self.lmap.infos[name])
-            others.append(rank_descriptors(self.map_store.get(self.lmap.infos[name]), RANK_FEATURES))
-        return [names[k] for k in vote_ranking(mine, others, count)]
+        return [names[k] for k in vote_ranking(mine, self._map_ranking_descriptors(), count)]
+
+    def _map_ranking_descriptors(self) -> list[np.ndarray]:
+        """Every map panorama's ranking descriptors, taken from its features once per call of ``localize``
+        (not again for each query)."""
+        if self._ranked is None:
+            self._ranked = []
+            for info in self.lmap.infos.values():
+                self._mask(info)
+                self._ranked.append(rank_descriptors(self.map_store.get(info), RANK_FEATURES))
+        return self._ranked
 
     def _mask(self, info: ImageInfo) -> None:
         if info.name not in self.masks and (mask := self.lmap.mask(info)) is not None:
