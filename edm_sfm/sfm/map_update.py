@@ -71,14 +71,14 @@ class _MapImage:
     tree: cKDTree | None
     extra: dict[tuple[float, float], int] = field(default_factory=dict)  # pixel key -> new keypoint index
 
-    def keypoint(self, pixel: np.ndarray, snap_px: float) -> tuple[object, int | None]:
-        """(a key naming the keypoint at ``pixel``: an existing index or a new pixel key, its index if existing);
-        None as key where that keypoint observes a map point."""
+    def keypoint(self, pixel: np.ndarray, snap_px: float) -> object:
+        """A key naming the keypoint at ``pixel``: an existing index, or a new pixel key; None where that keypoint
+        observes a map point."""
         if self.tree is not None:
             distance, index = self.tree.query(pixel, distance_upper_bound=snap_px)
             if np.isfinite(distance):
-                return (None if self.observes[index] else int(index)), int(index)
-        return _key(pixel), None
+                return None if self.observes[index] else int(index)
+        return _key(pixel)
 
     def index(self, key: object) -> int:
         """The keypoint index of a key, adding the keypoint when it is a new pixel."""
@@ -119,7 +119,7 @@ def _query_points(reg: dict, images: dict[str, _MapImage], claimed: dict[tuple[s
         if name not in images:
             continue
         for q, m in zip(np.asarray(query_pixels), np.asarray(map_pixels)):
-            key, _ = images[name].keypoint(m, options.snap_px)
+            key = images[name].keypoint(m, options.snap_px)
             elements = tracks.setdefault(_key(q), [])
             if key is not None and _key(q) not in taken and all(n != name for n, _ in elements):
                 elements.append((name, key))
