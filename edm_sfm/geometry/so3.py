@@ -18,7 +18,9 @@ def rotation_from_axis_angle(rotvec: np.ndarray) -> np.ndarray:
     """Rotation vector (..., 3) in radians -> rotation matrices (..., 3, 3): scipy's ``Rotation.from_rotvec``
     (replaced the numpy Rodrigues of before: the same matrices to 1e-15 and 2-3x faster on one vector and on the
     11 of an LM Jacobian, ``edm-sfm bench library --parts so3``, 2026-12-17)."""
-    return Rotation.from_rotvec(np.asarray(rotvec, dtype=np.float64)).as_matrix()
+    w = np.asarray(rotvec, dtype=np.float64)
+    # flattened to (N, 3): scipy before 1.15 (the declared range starts at 1.10) takes only (3,) or (N, 3)
+    return Rotation.from_rotvec(w.reshape(-1, 3)).as_matrix().reshape(w.shape[:-1] + (3, 3))
 
 
 def rotation_angle_deg(R1: np.ndarray, R2: np.ndarray) -> float:
