@@ -1,6 +1,7 @@
 """``edm-sfm view`` and ``report.html``: the data the page shows, the page's files (local only), the projection of
-the other panoramas into a panorama (Python and the page's own JavaScript, run under node), the report's plots and
-reasons, and bad input as a one-line error."""
+the other panoramas into a panorama (Python and the page's own JavaScript, run under node), the page in headless
+Chromium (from disk and served, inside a panorama, without WebGL), the report's plots and reasons, and bad input as
+a one-line error."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import shutil
 import subprocess
 import threading
 import tomllib
+import urllib.parse
 import urllib.request
 from pathlib import Path
 
@@ -30,9 +32,12 @@ from edm_sfm.viewer.data import erp_pixel_of, gather, read_ply
 from edm_sfm.viewer.page import SCRIPTS, write_viewer
 from edm_sfm.viewer.report import report_html
 from edm_sfm.viewer.serve import make_server
+from viewer_browser import chromium, load, screenshot
 
 ROOT = Path(__file__).resolve().parents[1]
 NOISE = "zz_noise.jpg"  # a panorama of nothing: every pair with it fails, it stays unregistered
+needs_chromium = pytest.mark.skipif(chromium() is None, reason="no chromium binary on PATH (`apt-get install "
+                                    "chromium`; .ci/setup installs it)")
 
 
 @pytest.fixture(scope="module")
@@ -142,7 +147,7 @@ def test_the_pages_script_loads_and_draws_the_others_where_the_panorama_sees_the
     assert result["loaded"] == data["loaded"] and result["status"] == ""
     assert ["POINTS", 1000] in result["draws"] and ["TRIANGLE_STRIP", 4] in result["panoDraws"]
     here = data["cameras"][0]
-    assert result["title"].startswith(here["name"])
+    assert result["title"].startswith(here["name"]) and result["pano"].startswith(f"{here['name']}: picture shown, ")
     R, t = np.reshape(here["rotation"], (3, 3)), np.array(here["translation"])
     others = [c for c in data["cameras"][1:]] + [q for q in data["queries"] if q["ok"]]
     W, H = here["size"]
@@ -152,6 +157,56 @@ def test_the_pages_script_loads_and_draws_the_others_where_the_panorama_sees_the
         expected = erp_pixel_of((R, t), np.array(other["centre"]), W, H) * [512 / W, 256 / H]
         assert np.allclose(marked[other["name"]], expected, atol=1e-3), other["name"]
     assert result["markers"]  # some are in front of the first view (straight ahead, 90 degrees)
+
+
+@pytest.fixture
+def page(out):
+    """OUT/viewer/index.html written with the defaults, and its data."""
+    write_viewer(out)
+    return out / "viewer" / "index.html", gather(out)
+
+
+@needs_chromium
+def test_the_page_loads_from_disk_in_chromium_and_draws(page, tmp_path):
+    """A file:// URL, as a double-click opens it: every script and data file loads, no script error, WebGL draws."""
+    index, data = page
+    dataset, errors = load(index.as_uri())
+    assert dataset.get("loaded") == data["loaded"] and "error" not in dataset and not errors, (dataset, errors)
+    picture = cv2.imread(str(screenshot(index.as_uri(), tmp_path / "page.png", (900, 600))))
+    scene = picture[:, :600].astype(int)  # the 3-D view (the side bar is the last 300 pixels)
+    coloured = scene.max(axis=2) - scene.min(axis=2) > 25  # WebGL's points, markers and lines, not the white labels
+    assert coloured.mean() > 0.005, coloured.mean()
+
+
+@needs_chromium
+def test_the_page_opens_a_panorama_named_in_its_address(page):
+    index, data = page
+    name = data["cameras"][3]["name"]
+    others = len(data["cameras"]) - 1 + sum(q["ok"] for q in data["queries"])
+    dataset, errors = load(f"{index.as_uri()}#pano={urllib.parse.quote(name)}")
+    assert dataset["pano"].startswith(f"{name}: picture shown, {others} others marked, "), dataset
+    assert "error" not in dataset and not errors, (dataset, errors)
+    dataset, _ = load(f"{index.as_uri()}#pano=missing.jpg")
+    assert dataset["pano"] == "error: no panorama missing.jpg" and dataset["loaded"] == data["loaded"]
+
+
+@needs_chromium
+def test_the_page_without_webgl_says_so(page):
+    dataset, _ = load(page[0].as_uri(), "--disable-3d-apis")
+    assert dataset["loaded"] == "error: WebGL is not available in this browser", dataset
+
+
+@needs_chromium
+def test_the_served_page_loads_in_chromium(out, page):
+    server = make_server(out, 0)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        dataset, errors = load(f"http://127.0.0.1:{server.server_address[1]}/viewer/index.html")
+    finally:
+        server.shutdown()
+        server.server_close()
+    assert dataset.get("loaded") == page[1]["loaded"] and "error" not in dataset and not errors, (dataset, errors)
 
 
 def test_reconstruct_writes_the_report_with_plots_and_the_reason_of_an_unregistered_image(out):

@@ -1,7 +1,8 @@
 /* Runs OUT/viewer's scripts under node with a stand-in DOM and a stand-in WebGL that records its draw calls (no
  * browser is available to the tests), opens the first panorama as a click on its name would, and prints JSON:
  * {loaded, status, draws: [[mode, count]] (the first frame), panoDraws (after the click), strip: [{name, x, y}]
- * (the markers on the panorama's 512x256 ERP strip), markers (the labels in its perspective view), title}.
+ * (the markers on the panorama's 512x256 ERP strip), markers (the labels in its perspective view), title, pano
+ * (what the page sets as document.body.dataset.pano)}.
  * Usage: node viewer_headless.js OUT/viewer
  */
 "use strict";
@@ -30,6 +31,7 @@ function context2d(id) {
   return new Proxy({}, {
     get(_, prop) {
       if (prop === "setTransform" || typeof prop !== "string") return () => {};
+      if (prop === "measureText") return (text) => ({width: 7 * text.length});
       return (...args) => calls[id].push([prop, args]);
     },
     set() { return true; },
@@ -72,7 +74,7 @@ class Image {
 }
 
 const window = {
-  document, Image, atob, devicePixelRatio: 1,
+  document, Image, atob, devicePixelRatio: 1, location: {hash: ""},
   requestAnimationFrame: (f) => setTimeout(f, 0),
   addEventListener() {},
 };
@@ -100,5 +102,5 @@ setTimeout(() => {
   }
   const status = elements["status"].textContent;
   process.stdout.write(JSON.stringify({loaded, status, draws: initialDraws, panoDraws: draws.slice(initialDraws.length), strip, markers,
-                                       title: elements["pano-title"].textContent}));
+                                       title: elements["pano-title"].textContent, pano: document.body.dataset.pano}));
 }, 200);

@@ -8,6 +8,7 @@
   "use strict";
   var E = window.EDM, data = window.EDM_DATA;
   var QUERY_COLOUR = [0.95, 0.2, 0.95], PAIR_COLOUR = [0.35, 0.6, 1.0], ROTATION_PAIR_COLOUR = [1.0, 0.6, 0.2];
+  var GRAPH_ALPHA = 0.45; // the view graph's lines, faint: many pairs would hide the panoramas' markers
 
   function $(id) { return document.getElementById(id); }
 
@@ -15,6 +16,11 @@
     $("status").textContent = message;
     document.body.dataset.loaded = "error: " + message;
   }
+
+  // A script error anywhere on the page, kept where a test (or a person in the inspector) can read it.
+  window.addEventListener("error", function (e) {
+    document.body.dataset.error = String(e.message || e) + (e.filename ? " (" + e.filename + ":" + e.lineno + ")" : "");
+  });
 
   // --- WebGL plumbing --------------------------------------------------------------------------------------
 
@@ -44,13 +50,21 @@
   var COLOURED_VS = "attribute vec3 position; attribute vec3 colour; uniform mat4 mvp; uniform float size;" +
     "varying vec3 vColour; void main() { gl_Position = mvp * vec4(position, 1.0); gl_PointSize = size;" +
     "vColour = colour; }";
-  var COLOURED_FS = "precision mediump float; varying vec3 vColour; void main() { gl_FragColor = vec4(vColour, 1.0); }";
+  var COLOURED_FS = "precision mediump float; varying vec3 vColour; uniform float alpha;" +
+    "void main() { gl_FragColor = vec4(vColour, alpha); }";
 
-  // Draw `count` vertices of (position, colour) buffers; colours are normalised uint8 or float.
-  function drawColoured(gl, p, mvp, buffers, mode, size) {
+  // Draw `count` vertices of (position, colour) buffers; colours are normalised uint8 or float; alpha < 1 blends.
+  function drawColoured(gl, p, mvp, buffers, mode, size, alpha) {
     gl.useProgram(p);
     gl.uniformMatrix4fv(gl.getUniformLocation(p, "mvp"), false, mvp);
     gl.uniform1f(gl.getUniformLocation(p, "size"), size || 1);
+    gl.uniform1f(gl.getUniformLocation(p, "alpha"), alpha || 1);
+    if (alpha && alpha < 1) {
+      gl.enable(gl.BLEND);
+      gl.blendFunc(gl.SRC_ALPHA, gl.ONE_MINUS_SRC_ALPHA);
+    } else {
+      gl.disable(gl.BLEND);
+    }
     var pos = gl.getAttribLocation(p, "position"), col = gl.getAttribLocation(p, "colour");
     gl.bindBuffer(gl.ARRAY_BUFFER, buffers.position);
     gl.enableVertexAttribArray(pos);
@@ -91,6 +105,18 @@
   function lines(gl, positions, colours) {
     return {position: buffer(gl, new Float32Array(positions)), colour: buffer(gl, new Float32Array(colours)),
             count: positions.length / 3};
+  }
+
+  // Text at (x, y), or lower down by lines of `line` pixels where it would overlap a label of `placed` ([x, y,
+  // width] of those drawn; it is added).
+  function fillLabel(ctx, placed, text, x, y, line) {
+    var width = ctx.measureText(text).width || 0;
+    for (var k = 0; k < placed.length; k++) {
+      var o = placed[k];
+      if (Math.abs(o[1] - y) < line && x < o[0] + o[2] && o[0] < x + width) { y = o[1] + line; k = -1; }
+    }
+    placed.push([x, y, width]);
+    ctx.fillText(text, x, y);
   }
 
   // --- the 3-D view ---------------------------------------------------------------------------------------------
@@ -163,18 +189,19 @@
     var near = Math.max(1e-4, this.distance * 0.01), far = this.distance + 20 * this.bounds.radius;
     this.mvp = E.multiply(E.perspective(Math.PI / 4, w / Math.max(h, 1), near, far), E.lookAt(this.eye(), this.target, this.up));
     if (options.points) drawColoured(gl, this.program, this.mvp, this.points, gl.POINTS, options.pointSize * ratio);
-    if (options.graph) drawColoured(gl, this.program, this.mvp, this.graph, gl.LINES);
+    if (options.graph) drawColoured(gl, this.program, this.mvp, this.graph, gl.LINES, 1, GRAPH_ALPHA);
     drawColoured(gl, this.program, this.mvp, this.markers, gl.LINES);
     var ctx = this.overlay.getContext("2d"), self = this;
     ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
     ctx.clearRect(0, 0, w, h);
     if (!options.labels) return;
     ctx.font = "12px sans-serif";
+    var placed = [];
     function label(text, p, colour) {
       var s = E.project(self.mvp, p, w, h);
       if (!s || s[2] > 1) return;
       ctx.fillStyle = colour;
-      ctx.fillText(text, s[0] + 6, s[1] - 6);
+      fillLabel(ctx, placed, text, s[0] + 6, s[1] - 6, 13);
     }
     data.cameras.forEach(function (c) { label(c.name, c.centre, "#eee"); });
     data.queries.forEach(function (q) { if (q.ok) label(q.name + " (query)", q.centre, "#f3f"); });
@@ -223,6 +250,7 @@
 
   function PanoView(canvas, overlay, strip) {
     var gl = canvas.getContext("webgl");
+    if (!gl) throw new Error("WebGL is not available in this browser (for a second canvas)");
     this.gl = gl;
     this.canvas = canvas;
     this.overlay = overlay;
@@ -232,12 +260,14 @@
     this.texture = gl.createTexture();
     this.image = null;
     this.camera = null;
+    this.state = "";
   }
 
   PanoView.prototype.open = function (camera) {
     var self = this;
     this.camera = camera;
     this.image = null;
+    this.state = "loading";
     this.yaw = 0;
     this.pitch = 0;
     this.fov = 90 * Math.PI / 180;
@@ -245,7 +275,11 @@
       camera.error_px.toFixed(2) + " px, " + camera.observations + " observations)" : "");
     loadPano(camera, function (url) {
       if (self.camera !== camera) return;
-      if (!url) { $("pano-title").textContent = camera.name + ": no thumbnail (image not found)"; self.draw(); return; }
+      if (!url) {
+        $("pano-title").textContent = camera.name + ": no thumbnail (image not found)";
+        self.state = "no picture";
+        return self.draw();
+      }
       var image = new Image();
       image.onload = function () {
         if (self.camera !== camera) return;
@@ -257,6 +291,7 @@
         gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
         gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
         self.image = image;
+        self.state = "picture shown";
         self.draw();
       };
       image.src = url;
@@ -304,7 +339,7 @@
       gl.vertexAttribPointer(corner, 2, gl.FLOAT, false, 0, 0);
       gl.drawArrays(gl.TRIANGLE_STRIP, 0, 4);
     }
-    var ctx = this.overlay.getContext("2d"), others = this.others();
+    var ctx = this.overlay.getContext("2d"), others = this.others(), inView = 0, placed = [];
     ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
     ctx.clearRect(0, 0, w, h);
     ctx.font = "13px sans-serif";
@@ -313,18 +348,21 @@
       var d = E.rotateBack(R, o.bearing); // the view frame: R is camera_from_view
       if (d[2] <= 1e-6) return;
       var x = (d[0] / d[2] / tanX * 0.5 + 0.5) * w, y = (d[1] / d[2] / tanY * 0.5 + 0.5) * h;
+      if (x >= 0 && x <= w && y >= 0 && y <= h) inView++;
       ctx.strokeStyle = ctx.fillStyle = o.query ? "#f3f" : "#ff0";
       ctx.beginPath();
       ctx.arc(x, y, 7, 0, 2 * Math.PI);
       ctx.stroke();
-      ctx.fillText(o.name + " " + o.distance.toFixed(2), x + 10, y - 8);
+      fillLabel(ctx, placed, o.name + " " + o.distance.toFixed(2), x + 10, y - 8, 15);
     });
     this.drawStrip(others);
+    document.body.dataset.pano = this.camera.name + ": " + this.state + ", " + others.length + " others marked, " +
+      inView + " in view";
   };
 
   // The whole ERP, small, with the other panoramas' pixels marked and the current view's centre.
   PanoView.prototype.drawStrip = function (others) {
-    var ctx = this.strip.getContext("2d"), w = this.strip.width, h = this.strip.height;
+    var ctx = this.strip.getContext("2d"), w = this.strip.width, h = this.strip.height, placed = [];
     ctx.fillStyle = "#333";
     ctx.fillRect(0, 0, w, h);
     if (this.image) ctx.drawImage(this.image, 0, 0, w, h);
@@ -334,7 +372,7 @@
       ctx.beginPath();
       ctx.arc(o.u * w, o.v * h, 4, 0, 2 * Math.PI);
       ctx.stroke();
-      ctx.fillText(o.name, o.u * w + 5, o.v * h - 4);
+      fillLabel(ctx, placed, o.name, o.u * w + 5, o.v * h - 4, 12);
     });
     var centre = E.bearingToPixel(E.rotate(E.lookRotation(this.yaw, this.pitch), [0, 0, 1]), w, h);
     ctx.strokeStyle = "#0ff";
@@ -413,7 +451,18 @@
       pano.open(data.cameras[k]);
       redraw();
     }
-    function closePano() { $("pano-box").style.display = "none"; pano.camera = null; }
+    function closePano() {
+      $("pano-box").style.display = "none";
+      pano.camera = null;
+      delete document.body.dataset.pano;
+    }
+    function openFromHash() { // #pano=NAME (URL-encoded) opens that panorama, e.g. for a link or a test
+      var match = /^#pano=(.+)$/.exec(window.location.hash), name = match && decodeURIComponent(match[1]);
+      if (!match) return;
+      for (var k = 0; k < data.cameras.length; k++) if (data.cameras[k].name === name) return openPano(k);
+      document.body.dataset.pano = "error: no panorama " + name;
+    }
+    window.addEventListener("hashchange", openFromHash);
     $("pano-close").addEventListener("click", closePano);
     window.addEventListener("keydown", function (e) { if (e.key === "Escape") closePano(); });
     dragging($("scene-labels"), function (dx, dy, pan) {
@@ -452,6 +501,7 @@
     scene.draw(options);
     $("status").textContent = "";
     document.body.dataset.loaded = E.loadedText(data, scene.points.count);
+    openFromHash();
   }
 
   if (document.readyState === "loading") document.addEventListener("DOMContentLoaded", start);
