@@ -170,3 +170,32 @@ def test_sigmas_from_few_map_panoramas_are_widened_by_students_t():
     assert small_sample_factor(10) == pytest.approx((2.32 / 2.0) ** 2, rel=0.03)  # t(9) at the 2-sigma level
     assert small_sample_factor(3) > small_sample_factor(5) > small_sample_factor(10)
     assert rms_radius(np.diag([1.0, 4.0, 4.0])) == pytest.approx(3.0)
+
+
+def test_the_pairs_disagreement_with_the_pose_is_in_its_uncertainty():
+    """A verified pair whose rotation is 1 degree off the 2D-3D pose and whose baseline line passes 2 cm from the
+    query's centre adds 1 degree and 2 cm (root-mean-square, by its weight); pairs that agree add nothing."""
+    from edm_sfm.geometry import rotation_from_axis_angle
+    from edm_sfm.sfm.localize import _consistency_covariance
+
+    R_query, centre = rotation_from_axis_angle(np.array([0.1, 0.4, -0.2])), np.array([1.0, 0.5, 2.0])
+    R_map, map_centre = rotation_from_axis_angle(np.array([-0.3, 0.2, 0.1])), np.array([3.0, 0.5, 1.0])
+
+    def pair(turn_deg: float, miss_m: float) -> tuple:
+        """map R, t and the pair's map_from_query rotation and (unit) translation."""
+        off = rotation_from_axis_angle(np.radians(turn_deg) * np.array([0.0, 0.0, 1.0]))
+        towards = centre - map_centre
+        side = np.cross(towards, [0.0, 1.0, 0.0])
+        seen = towards + miss_m * side / np.linalg.norm(side) * np.linalg.norm(towards) / np.hypot(
+            np.linalg.norm(towards), miss_m)  # a line from the map's centre that passes miss_m from the query's
+        R_pair = R_map @ (off @ R_query).T  # the query's rotation by this pair: off @ R_query
+        return R_map, -R_map @ map_centre, R_pair, R_map @ seen / np.linalg.norm(seen)
+
+    found = (R_query, -R_query @ centre)
+    agreeing = _consistency_covariance(found, [pair(0.0, 0.0), pair(0.0, 0.0)], np.array([0.5, 0.5]))
+    assert np.abs(agreeing).max() < 1e-20
+    both = _consistency_covariance(found, [pair(1.0, 0.02), pair(0.0, 0.0)], np.array([1.0, 0.0]))
+    assert np.degrees(rms_radius(both[:3, :3])) == pytest.approx(1.0, rel=1e-6)
+    assert rms_radius(both[3:, 3:]) == pytest.approx(0.02, rel=1e-3)
+    half = _consistency_covariance(found, [pair(1.0, 0.02), pair(0.0, 0.0)], np.array([0.5, 0.5]))
+    assert rms_radius(half[3:, 3:]) == pytest.approx(0.02 / np.sqrt(2), rel=1e-3)

@@ -22,7 +22,7 @@ import numpy as np
 from edm_sfm.colmap.mapping import registered_poses
 from edm_sfm.geometry import rotation_angle_deg
 from edm_sfm.geometry.poses import camera_center
-from edm_sfm.geometry.similarity import align_sim3_robust
+from edm_sfm.geometry.similarity import align_sim3_robust, world_rotation_offset
 from edm_sfm.images import scan_paths
 from edm_sfm.sfm.localize import localize
 from edm_sfm.sfm.pipeline import ReconstructOptions, reconstruct
@@ -46,22 +46,31 @@ def _map_without(images: Path, full: Path, query: str, out: Path, options: Recon
 
 
 def _error(record: dict, model_dir: Path, truth: dict) -> dict:
-    """Position (m) and rotation (deg) error of a localised query, and its 1-sigma position in metres, in the
-    truth's frame: the map aligned to the truth by the similarity that fits its camera centres best (least
-    squares on the centres within :data:`RIGHT_M` of the truth after a RANSAC over triplets, so that a map
-    panorama placed wrong does not bend it)."""
+    """Position (m) and rotation (deg) error of a localised query, and its 1-sigma position (metres) and rotation,
+    in the truth's frame. Positions: the map aligned to the truth by the similarity that fits its camera centres
+    best (least squares on the centres within :data:`RIGHT_M` of the truth after a RANSAC over triplets, so that
+    a map panorama placed wrong does not bend it). Rotations: after the world rotation that fits the map's own
+    camera rotations on those panoramas, as mapping is scored (:func:`edm_sfm.evaluation.rotation_errors_deg`):
+    the centres of a tour at one height leave the tilt of the first fit loose (0.3-0.5 degrees on the empty-home
+    tours' maps, whose panoramas' rotations agree with the truth's within 0.2 degrees of one common turn)."""
     import pycolmap
 
     poses = registered_poses(pycolmap.Reconstruction(str(model_dir)))
     names = sorted(set(poses) & set(truth))
-    (scale, rotation, shift), _ = align_sim3_robust(np.array([camera_center(*poses[n]) for n in names]),
-                                                    np.array([camera_center(*truth[n]) for n in names]), RIGHT_M)
+    (scale, rotation, shift), inliers = align_sim3_robust(np.array([camera_center(*poses[n]) for n in names]),
+                                                          np.array([camera_center(*truth[n]) for n in names]),
+                                                          RIGHT_M)
+    offset = world_rotation_offset([poses[n][0] for n in names], [truth[n][0] for n in names], inliers)
     R = _rotation(record["cam_from_world"]["quaternion_wxyz"])
     centre = scale * rotation @ np.asarray(record["centre"]) + shift
     R_true, t_true = truth[record["name"]]
     return {"position_m": float(np.linalg.norm(centre - camera_center(R_true, t_true))),
-            "rotation_deg": float(rotation_angle_deg(R @ rotation.T, R_true)),
-            "sigma_position_m": float(scale * record["sigma_position"])}
+            "rotation_deg": float(rotation_angle_deg(R, R_true @ offset)),
+            "sigma_position_m": float(scale * record["sigma_position"]),
+            "sigma_rotation_deg": float(record["sigma_rotation_deg"]),
+            "parts": {key: record[key] * (scale if key.startswith("sigma_position") else 1.0)
+                      for key in record if key.startswith("sigma_") and key not in
+                      ("sigma_position", "sigma_rotation_deg")}}
 
 
 def _rotation(wxyz: list[float]) -> np.ndarray:
@@ -104,6 +113,8 @@ def summarize(scenes: list[dict]) -> dict:
             "median_position_m": float(np.median([r["position_m"] for r in ok])) if ok else None,
             "median_rotation_deg": float(np.median([r["rotation_deg"] for r in ok])) if ok else None,
             "covered_2sigma": (sum(r["position_m"] <= 2 * r["sigma_position_m"] for r in ok) / len(ok)) if ok else None,
+            "covered_2sigma_rotation": (sum(r["rotation_deg"] <= 2 * r["sigma_rotation_deg"] for r in ok) / len(ok))
+            if ok else None,
             "median_seconds": float(np.median([r["seconds"] for r in rows])) if rows else None,
             "unrelated": sum(s["unrelated"] for s in scenes),
             "unrelated_localised": sum(len(s["unrelated_localised"]) for s in scenes)}

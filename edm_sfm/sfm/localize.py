@@ -14,7 +14,13 @@ Uncertainty: the covariance of (rotation, centre) from the angular residuals of 
 estimator), widened for the few units it rests on (Student's t with one less degree of freedom than map
 panoramas, so that two sigma stays a 95 % bound when the sigma itself is estimated from 3 or 10 of them), plus
 what the query inherits from the map: the pose covariance of the map panoramas it went through
-(:mod:`edm_sfm.sfm.map_uncertainty`; ``sigma_position_map`` alone), which the residuals cannot see.
+(:mod:`edm_sfm.sfm.map_uncertainty`; ``sigma_position_map`` alone), which the residuals cannot see, plus how
+far the pose lies from what each verified pair says on its own (:func:`_consistency_covariance`;
+``sigma_position_consistency``). That third part is measured, not modelled: on the empty-home test tours the
+maps' panoramas sit 4-12 mm and 0.13-0.25 degrees (root-mean-square) from the truth where their bundle-adjustment
+covariance says about 1 mm and 0.03 degrees, errors that independent pixel noise does not explain, and the
+query's pairs disagreeing with its pose is where they show at query time (2-sigma coverage of the position error
+on those tours' leave-one-out queries 67 % without it, 87 % with it; 2026-12-18).
 ``sigma_position`` (map units) and ``sigma_rotation_deg`` are root-mean-square radii, the square roots of the
 traces: a 3-D error is then within two sigma with about 95 % probability or more whatever the covariance's
 shape (the largest axis alone, used before, covers an isotropic 3-D error at two sigma only 74 % of the time).
@@ -35,6 +41,7 @@ import cv2
 import numpy as np
 import pycolmap
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from .. import sphere
@@ -258,6 +265,32 @@ def _map_covariance(lmap: Map, names: list[str], weights: np.ndarray, pose: tupl
     return total
 
 
+def _consistency_covariance(found: tuple[np.ndarray, np.ndarray], pairs: list[tuple[np.ndarray, np.ndarray,
+                            np.ndarray, np.ndarray]], weights: np.ndarray) -> np.ndarray:
+    """6x6 covariance of (rotation vector, centre), as :func:`_covariance`'s, from how far the 2D-3D pose lies
+    from what each verified pair says on its own: the pair's rotation carried through its map panorama's pose,
+    and the line from that panorama's centre along the pair's baseline direction (the query's centre must lie
+    on it; the distance to it is the residual, the along-line part is unknown to a pair). The weighted second
+    moment of these residuals (``weights``: the pairs' shares of the inliers), not divided by their number: what
+    they disagree by is the map's own error near the query (its poses, and its points there, off together) and
+    the pairs' noise, which the inliers' residuals and the map's bundle-adjustment covariance do not see.
+    ``pairs``: per verified pair (map R, map t, pair rotation, pair translation), the pair as map_from_query."""
+    R, t = found
+    centre = camera_center(R, t)
+    total = np.zeros((6, 6))
+    for (R_map, t_map, R_pair, t_pair), weight in zip(pairs, weights):
+        predicted = R_pair.T @ R_map  # the query's rotation by this pair
+        turn = Rotation.from_matrix(predicted @ R.T).as_rotvec()
+        offset = centre - camera_center(R_map, t_map)
+        off_line = np.zeros(3)  # a pure rotation says nothing of the centre
+        if np.linalg.norm(t_pair) > 1e-12:
+            direction = sphere.unit(R_map.T @ np.asarray(t_pair, np.float64))  # map centre to query centre
+            off_line = offset - (offset @ direction) * direction
+        residual = np.r_[turn, off_line]
+        total += weight * np.outer(residual, residual)
+    return total
+
+
 def _failed(name: str, reason: str, **extra) -> dict:
     return {"name": name, "ok": False, "reason": reason, "cam_from_world": None, "centre": None,
             "sigma_position": None, "sigma_rotation_deg": None, **extra}
@@ -348,7 +381,9 @@ def localize_one(lmap: Map, matching: _Matching, query: ImageInfo, options: Loca
     measured = _covariance(found, rays[inliers], points[inliers], sources[inliers])
     shares = np.bincount(sources[inliers], minlength=len(verified)) / max(int(inliers.sum()), 1)
     inherited = _map_covariance(lmap, [name for _, name, _, _ in verified], shares, found)
-    covariance = measured + inherited
+    consistency = _consistency_covariance(found, [(*poses[name], pose.rotation, pose.translation)
+                                                  for _, name, pose, _ in verified], shares)
+    covariance = measured + inherited + consistency
     R, t = found
     quaternion = pycolmap.Rotation3d(R).quat  # x, y, z, w
     _, first = np.unique(point_ids[inliers], return_index=True)  # one observation per 3D point
@@ -364,6 +399,7 @@ def localize_one(lmap: Map, matching: _Matching, query: ImageInfo, options: Loca
             "sigma_position": rms_radius(covariance[3:, 3:]),
             "sigma_rotation_deg": float(np.degrees(rms_radius(covariance[:3, :3]))),
             "sigma_position_map": rms_radius(inherited[3:, 3:]),
+            "sigma_position_consistency": rms_radius(consistency[3:, 3:]),
             "seconds": round(time.perf_counter() - start, 3), "seconds_matching": round(seconds_matching, 3),
             "seconds_stages": {"matching": round(seconds_matching, 3), "pose": round(seconds_pose, 3),
                                "uncertainty": round(time.perf_counter() - start - seconds_matching - seconds_pose, 3)},
