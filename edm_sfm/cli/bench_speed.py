@@ -1,8 +1,10 @@
-"""``edm-sfm bench edm-speed`` and ``bench render``: how fast the EDM matcher and the data engine's renderer run."""
+"""``edm-sfm bench edm-speed``, ``bench render`` and ``bench dask``: how fast the EDM matcher, the data engine's
+renderer and matching on a Dask cluster run."""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from .common import add_size, common_parser, describe, size_option
 
@@ -13,6 +15,7 @@ def register(benches: argparse._SubParsersAction) -> None:
     """Add the speed benchmarks to the ``bench`` group's subparsers."""
     _add_edm_speed(benches)
     _add_render(benches)
+    _add_dask(benches)
 
 
 def _add_edm_speed(benches: argparse._SubParsersAction) -> None:
@@ -66,4 +69,44 @@ def _cmd_render(args: argparse.Namespace) -> int:
     print(f"{r['fps']:.2f} frames/s ({r['ms_per_frame']:.0f} ms/frame) at {width}x{height}, {r['frames']} frames, "
           f"{r['threads']} threads, {r['cpu_ms_per_frame']:.0f} CPU-ms/frame (all threads), scene build "
           f"{r['scene_build_s']:.2f} s/scene, load average {r['load_average']:.1f}")
+    return 0
+
+
+def _add_dask(benches: argparse._SubParsersAction) -> None:
+    from ..bench import dask_speed
+    from ..matching import MATCHERS
+
+    p = benches.add_parser("dask", parents=[common_parser()],
+                           help="pairs per second of reconstruct's matching serially and on local Dask clusters",
+                           description=describe(dask_speed.__doc__))
+    p.add_argument("--images", type=Path, default=None, metavar="DIR",
+                   help="panoramas to match, every pair (default: the bundled sample's first --panoramas views, "
+                   "rendered at --width)")
+    p.add_argument("--panoramas", type=int, default=8, metavar="N",
+                   help="views of the sample without --images (default %(default)s: 28 pairs)")
+    p.add_argument("--width", type=int, default=512, metavar="PX",
+                   help="width of the sample's views without --images (default %(default)s)")
+    p.add_argument("--matcher", nargs="+", choices=MATCHERS, default=["sift", "edm"],
+                   help="matchers to time (default: sift edm)")
+    p.add_argument("--workers", type=int, nargs="+", default=[1, 2], metavar="N",
+                   help="local clusters of N single-threaded workers to time (default: 1 2)")
+    p.add_argument("--device", default="cpu", help="torch device of edm / aliked / disk (default %(default)s)")
+    p.set_defaults(func=_cmd_dask)
+
+
+def _cmd_dask(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from ..bench.dask_speed import benchmark, format_table, sample_panoramas
+    from ..errors import InputError
+    from ..sfm.distributed import require_dask
+
+    require_dask()
+    if any(n < 1 for n in args.workers):
+        raise InputError("--workers: each cluster needs at least 1 worker")
+    if args.images is None and (args.panoramas < 2 or args.width < 64 or args.width % 2):
+        raise InputError("--panoramas must be at least 2 and --width an even number of at least 64 pixels")
+    with tempfile.TemporaryDirectory(prefix="edm-sfm-bench-dask-sample-") as scratch:
+        images = args.images or sample_panoramas(Path(scratch), args.panoramas, args.width)
+        print(format_table(benchmark(images, args.matcher, args.workers, args.device)))
     return 0

@@ -76,6 +76,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help=f"with --mapper gtsam: robust loss of the pose graph (default {defaults.pose_graph_loss}); "
                    "gnc (graduated non-convexity, truncated "
                    "least squares) ignores wrong pairs outright where many are wrong (default %(default)s)")
+    p.add_argument("--dask", default=None, metavar="ADDRESS",
+                   help="match on a running Dask cluster, its scheduler at ADDRESS (e.g. tcp://host:8786): each pair's "
+                   "matching and verification run on the workers, this process alone writes OUT (the database is "
+                   "the same as without it); the panoramas must be at the same path on every worker (needs "
+                   "edm-sfm[dask]; see the README)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="match on a local Dask cluster of N single-threaded worker processes (needs edm-sfm[dask])")
     add_weights(p)
     add_aliked(p)
     p.add_argument("--dense", action="store_true", help="then run `edm-sfm dense OUT` (EDM depth maps, cloud, mesh)")
@@ -98,7 +105,7 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
         matcher=args.matcher, mapper=args.mapper, max_size=args.max_size or None, mask_dir=args.masks,
         mask_nadir=args.mask_nadir, pairs=args.pairs, cell_size=args.cell_size, auto_mask=args.auto_mask,
         max_error_px=args.max_error, scale_from=args.scale_from,
-        matcher_options=matcher_options(args, args.matcher),
+        matcher_options=matcher_options(args, args.matcher), dask=args.dask, workers=args.workers,
         **{k: v for k, v in given.items() if v is not None},
     )
     report = reconstruct(args.images, args.out, options, progress=not args.quiet, overwrite=args.overwrite)

@@ -53,7 +53,8 @@ from ..images import ImageInfo, nadir_mask, scan_paths
 from ..matching import load_matcher
 from ..matching.base import FeatureMatcher, Matches, verify_pair
 from ..matching.retrieval import rank_descriptors, vote_ranking
-from .pipeline import FeatureStore, ReconstructOptions, _ImageCache, match_pair
+from .pair_work import match_pair
+from .pipeline import FeatureStore, ReconstructOptions, _ImageCache
 from .map_uncertainty import pose_covariances
 from .resection import ResectionOptions, agrees, pose_from_points
 from .view_graph import Edge

@@ -13,6 +13,8 @@ import shutil
 import tempfile
 import time
 from collections import Counter, OrderedDict
+from collections.abc import Iterator
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -29,8 +31,9 @@ from ..images import ImageInfo, load_mask, mask_lookup, nadir_mask, read_rgb, sc
 from ..masking import CameraFixedMask, detect_camera_fixed
 from ..matching import load_matcher, retrieval, select_pairs
 from ..matching.pairs import needs_scores
-from ..matching.base import FeatureMatcher, Features, Matcher, Matches, verify_pair
+from ..matching.base import FeatureMatcher, Features, Matcher, Matches
 from .metric_scale import parse_scale_from
+from .pair_work import PairResult, match_features, match_pair, verify
 from .resume import OutLock, check_out_dir, matching_settings, reconcile
 
 log = logging.getLogger(__name__)
@@ -65,6 +68,10 @@ class ReconstructOptions:
     scale_from: str | None = None  # gtsam mapper: "camera-height=1.6" or "distance=A,B,METRES"
     pose_graph_loss: str = "huber"  # gtsam mapper: "huber" or "gnc"
     matcher_options: dict = field(default_factory=dict)
+    # matching on a Dask cluster (edm_sfm.sfm.distributed): a scheduler's address, or a local one of this many
+    # single-threaded worker processes; neither: in this process
+    dask: str | None = None
+    workers: int | None = None
 
 
 class _ImageCache:
@@ -135,25 +142,6 @@ def _write_camera_fixed(out: Path, infos: list[ImageInfo], detected: CameraFixed
     return {**entry, "file": str(path.relative_to(out)) if keep is not None else None}
 
 
-def _mask_matches(matches: Matches, info_a: ImageInfo, info_b: ImageInfo, masks: dict[str, np.ndarray]) -> Matches:
-    """The matches (full-resolution pixels) whose both ends lie on kept mask pixels."""
-    keep = np.ones(len(matches), bool)
-    for name, points in ((info_a.name, matches.points_a), (info_b.name, matches.points_b)):
-        if name in masks:
-            keep &= mask_lookup(masks[name], points)
-    return matches.select(keep)
-
-
-def match_pair(
-    matcher: Matcher, rgb_a: np.ndarray, rgb_b: np.ndarray, info_a: ImageInfo, info_b: ImageInfo,
-    masks: dict[str, np.ndarray],
-) -> Matches:
-    """Match two panoramas and return the matches in full-resolution pixels, masked."""
-    matches = matcher.match(rgb_a, rgb_b)
-    matches = matches.rescaled(info_a.width / rgb_a.shape[1], info_b.width / rgb_b.shape[1])
-    return _mask_matches(matches, info_a, info_b, masks)
-
-
 class FeatureStore:
     """Features of each panorama computed once, kept on disk beside the database, and masked when used.
 
@@ -171,62 +159,72 @@ class FeatureStore:
         self.extracted = 0  # this run's extractions (the rest came from disk)
 
     @staticmethod
-    def _source(info: ImageInfo) -> str:
+    def source(info: ImageInfo) -> str:
+        """The image file's size and modification time: what its cached features must have been made from."""
         stat = info.path.stat()
         return f"{stat.st_size}:{stat.st_mtime_ns}"
 
-    def _unmasked(self, info: ImageInfo) -> Features:
-        path, source = self.folder / f"{info.name}.npz", self._source(info)
+    def _cached(self, info: ImageInfo) -> Features | None:
+        """The unmasked features on disk, if they are of the image file as it is now."""
+        path = self.folder / f"{info.name}.npz"
         if path.is_file():
             features = Features.load(path)
-            if features.source == source:
+            if features.source == self.source(info):
                 return features
-        features = self.matcher.features(self.cache.get(info))
-        features.source = source
-        features.save(path)
+        return None
+
+    def _masked(self, info: ImageInfo, features: Features) -> Features:
+        if info.name not in self.masks:
+            return features
+        scale = info.width / features.size[0]
+        return features.select(mask_lookup(self.masks[info.name], features.points * scale))
+
+    def add(self, info: ImageInfo, features: Features, source: str | None = None) -> None:
+        """Take the freshly extracted unmasked features of a panorama (here, or on a cluster's worker): written to
+        disk, tagged with ``source`` (default: the image file's size and time now), and masked for use."""
+        features.source = self.source(info) if source is None else source
+        features.save(self.folder / f"{info.name}.npz")
         self.extracted += 1
-        return features
+        self._items[info.name] = self._masked(info, features)
+
+    def pending(self, infos: list[ImageInfo]) -> list[ImageInfo]:
+        """Of ``infos``, those whose features are neither in memory nor on disk (those on disk are read in)."""
+        todo = []
+        for info in infos:
+            if info.name not in self._items:
+                features = self._cached(info)
+                if features is None:
+                    todo.append(info)
+                else:
+                    self._items[info.name] = self._masked(info, features)
+        return todo
 
     def get(self, info: ImageInfo) -> Features:
         """The features of one panorama without those on masked pixels."""
-        if info.name not in self._items:
-            features = self._unmasked(info)
-            if info.name in self.masks:
-                scale = info.width / features.size[0]
-                features = features.select(mask_lookup(self.masks[info.name], features.points * scale))
-            self._items[info.name] = features
+        if self.pending([info]):
+            source = self.source(info)
+            self.add(info, self.matcher.features(self.cache.get(info)), source)
         return self._items[info.name]
 
     def match(self, info_a: ImageInfo, info_b: ImageInfo) -> Matches:
         """Matches of a pair in full-resolution pixels (masked features in, so masked matches are none)."""
-        features_a, features_b = self.get(info_a), self.get(info_b)
-        matches = self.matcher.match_features(features_a, features_b)
-        return matches.rescaled(info_a.width / features_a.size[0], info_b.width / features_b.size[0])
+        return match_features(self.matcher, self.get(info_a), self.get(info_b), info_a.width, info_b.width)
 
 
-def _verify_and_store(
-    db: ErpDatabase, quantizer: KeypointQuantizer, ids: tuple[int, int], matches: Matches,
-    options: ReconstructOptions, matching_width: int, matcher: object,
-) -> str:
-    """Two-view verification (:func:`~edm_sfm.matching.base.verify_pair`), quantisation of the inliers,
-    and the database write of one pair. Returns the verdict's one-line reason (e.g. "failed: inliers cover ...")."""
+def _store(db: ErpDatabase, quantizer: KeypointQuantizer, ids: tuple[int, int], result: PairResult) -> str:
+    """The database write of one verified pair (:func:`~edm_sfm.sfm.pair_work.verify`): its inliers quantised
+    into keypoints (tracks across pairs: the order of the writes decides the keypoint indices), its matches and
+    two-view geometry. Returns the verdict's one-line reason (e.g. "failed: inliers cover ...")."""
     id_a, id_b = ids
-    if len(matches) < options.min_inliers:  # cannot reach min_inliers: the same failure, without a RANSAC
-        db.write_pair(id_a, id_b, np.zeros((0, 2), np.uint32), PairGeometry.from_pose("failed", None, None))
-        return f"failed: {len(matches)} matches, fewer than {options.min_inliers}"
-    max_error_deg = options.max_error_px * 360.0 / matching_width
-    pose, verdict = verify_pair(matcher, matches, max_error_deg, options.min_inliers)
-    status = verdict.status
-    if status == "failed":
-        index_matches = np.zeros((0, 2), np.uint32)
-    else:
-        inliers = matches.select(pose.inliers)
+    index_matches = np.zeros((0, 2), np.uint32)
+    if result.inliers is not None:
+        inliers = result.inliers
         index_matches = quantizer.add_pair(id_a, id_b, inliers.points_a, inliers.points_b, inliers.scores)
         db.set_keypoints(id_a, quantizer.keypoints(id_a))
         db.set_keypoints(id_b, quantizer.keypoints(id_b))
-    geometry = PairGeometry.from_pose(status, pose.rotation, pose.translation, index_matches)
+    geometry = PairGeometry.from_pose(result.status, result.rotation, result.translation, index_matches)
     db.write_pair(id_a, id_b, index_matches, geometry)
-    return verdict.reason
+    return result.reason
 
 
 def _database_pair_statistics(db: ErpDatabase) -> dict:
@@ -255,21 +253,63 @@ def pair_scores(infos: list[ImageInfo], store: FeatureStore | None, folder: Path
                                 [retrieval.rank_descriptors(f, retrieval.VLAD_FEATURES) for f in features])
 
 
+def _serial_results(todo: list[tuple[int, int]], infos: list[ImageInfo], matcher: Matcher,
+                    store: FeatureStore | None, cache: _ImageCache, masks: dict[str, np.ndarray],
+                    options: ReconstructOptions) -> Iterator[tuple[tuple[int, int], PairResult]]:
+    """Each pair of ``todo`` matched and verified in this process, in order."""
+    for i, j in todo:
+        if store is not None:
+            matches = store.match(infos[i], infos[j])
+            width = store.get(infos[i]).size[0]
+        else:
+            rgb_a, rgb_b = cache.get(infos[i]), cache.get(infos[j])
+            matches = match_pair(matcher, rgb_a, rgb_b, infos[i], infos[j], masks)
+            width = rgb_a.shape[1]
+        yield (i, j), verify(matcher, matches, width, options.max_error_px, options.min_inliers)
+
+
+def _cluster(options: ReconstructOptions) -> AbstractContextManager:
+    """``with _cluster(options) as client:`` a Dask client of ``options.dask`` or ``options.workers``
+    (:func:`edm_sfm.sfm.distributed.connect`), or None for matching in this process."""
+    if options.dask is None and options.workers is None:
+        return nullcontext(None)
+    from .distributed import connect
+
+    return connect(options.dask, options.workers)
+
+
 def match_into_database(
-    infos: list[ImageInfo], database_path: Path, options: ReconstructOptions, progress: bool = True
+    infos: list[ImageInfo], database_path: Path, options: ReconstructOptions, progress: bool = True,
+    client: object | None = None,
 ) -> dict:
     """Fill the database with verified matches for the selected pairs; returns pair counts for the report:
     ``selected``, ``matched`` (this run; the rest were already in the database), over the whole
     database, ``ok``, ``pure_rotation``, ``failed`` and ``median_inliers``, and ``failure_reasons``: this run's
-    rejected pairs by reason (e.g. ``{"N inliers not above chance": 3}``)."""
+    rejected pairs by reason (e.g. ``{"N inliers not above chance": 3}``).
+
+    With ``options.dask`` or ``options.workers`` (or a Dask ``client``) the features and pairs are computed on a
+    Dask cluster (:mod:`edm_sfm.sfm.distributed`); this process alone writes the database, in the same order as a
+    serial run, so that the database is the same."""
+    if client is None and (options.dask is not None or options.workers is not None):
+        with _cluster(options) as client:
+            return match_into_database(infos, database_path, options, progress, client)
     matcher = load_matcher(options.matcher, **options.matcher_options)
     masks = _masks(infos, options)
     cache = _ImageCache(options.max_size)
     folder = Path(database_path).parent / "features"
     store = FeatureStore(matcher, folder, cache, masks) if isinstance(matcher, FeatureMatcher) else None
+    cluster = None
+    if client is not None:
+        from .distributed import ClusterMatching, MatcherSpec
+
+        spec = MatcherSpec.of(options.matcher, options.matcher_options, options.max_error_px, options.min_inliers)
+        cluster = ClusterMatching(client, spec, options.max_size, progress)
     scores, started = None, time.perf_counter()
     if needs_scores(options.pairs, options.loops):
-        scores = pair_scores(infos, store, folder, cache, masks, progress)
+        score_store = store or FeatureStore(load_matcher("sift"), folder, cache, masks)
+        if cluster is not None:
+            cluster.extract(score_store, infos, None if store is not None else MatcherSpec.of("sift", {}))
+        scores = pair_scores(infos, score_store, folder, cache, masks, progress)
     retrieval_s = time.perf_counter() - started
     pairs = select_pairs(len(infos), options.pairs, options.window, options.top_k, options.loops, scores)
     with ErpDatabase(database_path) as db:
@@ -278,19 +318,20 @@ def match_into_database(
         done = set(db.pairs())
         todo = [(i, j) for i, j in pairs if tuple(sorted((ids[i], ids[j]))) not in done]
         if store is not None:
-            needed = sorted({k for pair in todo for k in pair})
-            for k in tqdm(needed, desc=f"features ({options.matcher})", unit="image", disable=not progress):
-                store.get(infos[k])
+            needed = [infos[k] for k in sorted({k for pair in todo for k in pair})]
+            if cluster is not None:
+                cluster.extract(store, needed)
+            for info in tqdm(needed, desc=f"features ({options.matcher})", unit="image",
+                             disable=not progress or cluster is not None):
+                store.get(info)
+        if cluster is not None:
+            results = cluster.pairs(todo, infos, store, masks)
+        else:
+            results = _serial_results(todo, infos, matcher, store, cache, masks, options)
         reasons: Counter = Counter()
-        for i, j in tqdm(todo, desc=f"matching ({options.matcher})", unit="pair", disable=not progress):
-            if store is not None:
-                matches = store.match(infos[i], infos[j])
-                width = store.get(infos[i]).size[0]
-            else:
-                rgb_a, rgb_b = cache.get(infos[i]), cache.get(infos[j])
-                matches = match_pair(matcher, rgb_a, rgb_b, infos[i], infos[j], masks)
-                width = rgb_a.shape[1]
-            reason = _verify_and_store(db, quantizer, (ids[i], ids[j]), matches, options, width, matcher)
+        desc = f"matching ({options.matcher}{', dask' if cluster is not None else ''})"
+        for (i, j), result in tqdm(results, desc=desc, unit="pair", total=len(todo), disable=not progress):
+            reason = _store(db, quantizer, (ids[i], ids[j]), result)
             if reason.startswith("failed"):
                 reasons[failure_kind(reason)] += 1
         counts = {"selected": len(pairs), "matched": len(todo), **_database_pair_statistics(db),
@@ -348,6 +389,14 @@ def check_options(options: ReconstructOptions) -> None:
         raise InputError(f"--weights {weights}: no such file")
     if options.scale_from is not None:
         parse_scale_from(options.scale_from)  # bad text fails before any matching
+    if options.dask is not None and options.workers is not None:
+        raise InputError("--dask and --workers: give one (a running cluster's scheduler, or a local cluster's size)")
+    if options.workers is not None and options.workers < 1:
+        raise InputError(f"--workers {options.workers}: must be at least 1")
+    if options.dask is not None or options.workers is not None:
+        from .distributed import require_dask
+
+        require_dask()
 
 
 def reconstruct(images: str | Path, out: str | Path, options: ReconstructOptions | None = None, progress: bool = True,
@@ -384,13 +433,14 @@ def _reconstruct(infos: list[ImageInfo], images: Path, out: Path, options: Recon
             log.info("removed %d panoramas no longer in %s from the database: %s", len(dropped), images,
                      ", ".join(dropped))
 
-    start = time.perf_counter()
-    mask_report = _write_camera_fixed(out, infos, camera_fixed(infos, options))
-    timings["mask_detection"] = time.perf_counter() - start
+    with _cluster(options) as client:  # connected (or started) first: an unreachable scheduler fails at once
+        start = time.perf_counter()
+        mask_report = _write_camera_fixed(out, infos, camera_fixed(infos, options))
+        timings["mask_detection"] = time.perf_counter() - start
 
-    start = time.perf_counter()
-    pair_counts = match_into_database(infos, out / "database.db", options, progress)
-    timings["matching"] = time.perf_counter() - start
+        start = time.perf_counter()
+        pair_counts = match_into_database(infos, out / "database.db", options, progress, client)
+        timings["matching"] = time.perf_counter() - start
 
     start = time.perf_counter()
     reconstruction, mapper_stats = _run_mapper(out, images, options, progress)
