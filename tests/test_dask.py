@@ -5,11 +5,11 @@ import os
 import signal
 import sqlite3
 
-import cv2
 import pytest
 
 pytest.importorskip("distributed")
 
+from conftest import small_sample_copy  # noqa: E402
 from edm_sfm.cli import main  # noqa: E402
 from edm_sfm.images import scan_folder  # noqa: E402
 from edm_sfm.sfm import distributed as dist  # noqa: E402
@@ -20,11 +20,7 @@ from edm_sfm.sfm.pipeline import ReconstructOptions, match_into_database  # noqa
 @pytest.fixture(scope="module")
 def five(sample, tmp_path_factory):
     """Five panoramas of the sample at 512 wide (10 exhaustive pairs), in a folder of their own."""
-    folder = tmp_path_factory.mktemp("five")
-    for info in scan_folder(sample["out_dir"] / "images")[:5]:
-        cv2.imwrite(str(folder / info.name), cv2.resize(cv2.imread(str(info.path)), (512, 256),
-                                                        interpolation=cv2.INTER_AREA))
-    return folder
+    return small_sample_copy(sample, tmp_path_factory.mktemp("five"), 5)
 
 
 @pytest.fixture(scope="module")

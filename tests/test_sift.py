@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
+from conftest import small_sample_copy
 from edm_sfm.errors import InputError
 from edm_sfm.images import read_rgb, scan_folder
 from edm_sfm.matching.base import FeatureMatcher
@@ -15,11 +16,7 @@ from edm_sfm.matching.sift import SiftMatcher, mutual_ratio_matches
 @pytest.fixture(scope="module")
 def four(sample, tmp_path_factory):
     """Four panoramas of the sample, at 512 wide, in a folder of their own."""
-    folder = tmp_path_factory.mktemp("four")
-    for info in scan_folder(sample["out_dir"] / "images")[:4]:
-        cv2.imwrite(str(folder / info.name), cv2.resize(cv2.imread(str(info.path)), (512, 256),
-                                                        interpolation=cv2.INTER_AREA))
-    return folder
+    return small_sample_copy(sample, tmp_path_factory.mktemp("four"), 4)
 
 
 def _counting_matcher(monkeypatch) -> list:
