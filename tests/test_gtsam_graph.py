@@ -10,7 +10,7 @@ from edm_sfm.sfm.rotations import average_rotations, chordal_rotations
 from edm_sfm.sfm.tracks import build_tracks
 from edm_sfm.sfm.translations import mfas_outliers, recover_positions, world_directions
 from edm_sfm.sfm.view_graph import (Edge, ViewGraph, connected_sets, largest_component, largest_set, prune_by_cycles,
-                                    reachable, solvable_component)
+                                    reachable, solvable_component, triangles)
 
 
 def _random_poses(n, rng):
@@ -55,6 +55,27 @@ def test_cycle_pruning_removes_the_corrupted_edges(ring):
     removed = prune_by_cycles(graph, max_error_deg=3.0)
     assert sorted(removed) == bad
     assert len(graph.edges) == len(pairs) - 2
+
+
+def test_triangles_of_a_dense_graph_are_capped_linearly_and_still_find_the_outliers():
+    """Every pair of 40 images (780 edges, 9880 triangles): with each image's 5 strongest neighbours as third
+    images an edge keeps at most 10 triangles, yet every corrupted edge is still found and no good one dropped;
+    with no cap (or a cap above the degree) they are all the triangles."""
+    rng = np.random.default_rng(7)
+    rotations, centres = _random_poses(40, rng)
+    pairs = [(i, j) for i in range(40) for j in range(i + 1, 40)]
+    graph = _graph(rotations, centres, pairs, rng)
+    for (i, j), edge in graph.edges.items():
+        edge.matches = np.zeros((20 + (i * 7 + j * 3) % 50, 2), np.uint32)  # unequal strengths
+    assert len(triangles(graph, None)) == len(triangles(graph, 39)) == 40 * 39 * 38 // 6
+    capped = triangles(graph, 5)
+    assert len(capped) <= 2 * 5 * len(pairs) and (capped[:, 0] < capped[:, 1]).all()
+    assert (capped[:, 1] < capped[:, 2]).all() and len(np.unique(capped, axis=0)) == len(capped)
+    bad = pairs[::37]
+    for e in bad:
+        graph.edges[e].rotation = rotation_from_axis_angle(np.array([0.4, -0.9, 0.2])) @ graph.edges[e].rotation
+    removed = prune_by_cycles(graph, max_error_deg=3.0, max_neighbours=5)
+    assert sorted(removed) == sorted(bad) and len(graph.edges) == len(pairs) - len(bad)
 
 
 def test_rotation_averaging_matches_truth_and_drops_outliers(ring):

@@ -8,7 +8,6 @@ component.
 
 from __future__ import annotations
 
-import itertools
 import os
 from collections import defaultdict
 from collections.abc import Mapping
@@ -19,7 +18,6 @@ from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
 from edm_sfm.colmap.database import Config, ErpDatabase
-from edm_sfm.geometry import rotation_angle_deg
 
 
 @dataclass
@@ -93,46 +91,95 @@ def load_view_graph(database_path: str | os.PathLike, min_inliers: int = 15) -> 
     return graph
 
 
-def triangles(graph: ViewGraph) -> list[tuple[int, int, int]]:
-    """All triangles ``i < j < k`` of the graph."""
+TRIANGLE_NEIGHBOURS = 30  # third images of an edge's triangles: among each end's this many strongest neighbours
+
+
+def _edge_codes(edges: list[tuple[int, int]], width: int) -> np.ndarray:
+    return np.array([i * width + j for i, j in edges], np.int64).reshape(-1)
+
+
+def triangles(graph: ViewGraph, max_neighbours: int | None = TRIANGLE_NEIGHBOURS) -> np.ndarray:
+    """Triangles ``i < j < k`` (int64, (T, 3), sorted) of the graph: for each edge ``(i, j)``, every ``k`` joined
+    to both that is among the ``max_neighbours`` strongest neighbours (most inliers) of ``i`` or of ``j``.
+
+    Where no image has more neighbours than that (retrieval or sequential pairs, tours of up to 31 panoramas) these
+    are all the triangles; on a denser graph (every pair of a large capture) each edge keeps at most
+    ``2 * max_neighbours`` of them, so their number grows linearly with the edges instead of as edges^1.5.
+    None: all triangles."""
+    edges = sorted(graph.edges)
+    if not edges:
+        return np.zeros((0, 3), np.int64)
+    width = max(max(e) for e in edges) + 1
+    codes = _edge_codes(edges, width)
     adj = graph.neighbours()
-    out = []
-    for i, j in graph.edges:
-        for k in adj[i] & adj[j]:
-            if k > j:
-                out.append((i, j, k))
-    return out
+    depth = max(len(v) for v in adj.values()) if max_neighbours is None else max_neighbours
+    strongest = np.full((width, depth), -1, np.int64)  # each image's strongest neighbours, -1 padded
+    for node, others in adj.items():
+        ranked = sorted(others, key=lambda k: (-graph.edges[(min(node, k), max(node, k))].num_inliers, k))[:depth]
+        strongest[node, :len(ranked)] = ranked
+    ends = np.array(edges, np.int64)
+    third = np.concatenate([strongest[ends[:, 0]], strongest[ends[:, 1]]], axis=1)  # (E, 2 depth) candidates
+    tri = np.stack([np.repeat(ends[:, 0], third.shape[1]), np.repeat(ends[:, 1], third.shape[1]), third.ravel()], 1)
+    tri = np.sort(tri[(tri[:, 2] >= 0) & (tri[:, 2] != tri[:, 0]) & (tri[:, 2] != tri[:, 1])], axis=1)
+    unique = np.unique((tri[:, 0] * width + tri[:, 1]) * width + tri[:, 2])  # image ids < 2 million: no overflow
+    tri = np.stack([unique // (width * width), unique // width % width, unique % width], axis=1)
+    joined = np.ones(len(tri), bool)
+    for a, b in ((0, 1), (1, 2), (0, 2)):  # the edge (i, j) is there; one of the others came from a neighbour list
+        side = tri[:, a] * width + tri[:, b]
+        at = np.minimum(np.searchsorted(codes, side), len(codes) - 1)
+        joined &= codes[at] == side
+    return tri[joined]
 
 
-def cycle_error_deg(graph: ViewGraph, tri: tuple[int, int, int]) -> float:
-    """Angle of the loop rotation ``R_ki R_jk R_ij`` (0 when the three relative rotations agree)."""
-    i, j, k = tri
-    loop = graph.relative_rotation(k, i) @ graph.relative_rotation(j, k) @ graph.relative_rotation(i, j)
-    return rotation_angle_deg(np.eye(3), loop)
+def loop_angles_deg(rotations: np.ndarray) -> np.ndarray:
+    """Angles of loop rotations ``R_ik^T R_jk R_ij`` from ``rotations`` (T, 3, 3, 3): each triangle's ``R_ij``,
+    ``R_jk``, ``R_ik`` (0 when the three relative rotations agree)."""
+    loop = np.swapaxes(rotations[:, 2], 1, 2) @ rotations[:, 1] @ rotations[:, 0]
+    sin = 0.5 * np.stack([loop[:, 2, 1] - loop[:, 1, 2], loop[:, 0, 2] - loop[:, 2, 0],
+                          loop[:, 1, 0] - loop[:, 0, 1]], axis=1)
+    return np.degrees(np.arctan2(np.linalg.norm(sin, axis=1), 0.5 * (np.trace(loop, axis1=1, axis2=2) - 1.0)))
 
 
-def prune_by_cycles(graph: ViewGraph, max_error_deg: float = 3.0) -> list[tuple[int, int]]:
+def prune_by_cycles(graph: ViewGraph, max_error_deg: float = 3.0,
+                    max_neighbours: int | None = TRIANGLE_NEIGHBOURS) -> list[tuple[int, int]]:
     """Remove edges for which most of their triangles are inconsistent (loop angle > ``max_error_deg``)
-    and none is consistent, repeating while edges go. Edges in no triangle are kept. Returns removed edges."""
+    and none is consistent, repeating while edges go. Edges in no triangle are kept. Returns removed edges.
+
+    The triangles (:func:`triangles`) and their loop angles are computed once; removing an edge removes its
+    triangles' votes from their other two edges."""
+    tris = triangles(graph, max_neighbours)
+    if not len(tris):
+        return []
+    edges = sorted(graph.edges)
+    width = max(max(e) for e in edges) + 1
+    codes = _edge_codes(edges, width)
+    sides = np.stack([np.searchsorted(codes, tris[:, a] * width + tris[:, b]) for a, b in ((0, 1), (1, 2), (0, 2))],
+                     axis=1)  # (T, 3) indices into edges: ij, jk, ik
+    rotations = np.array([graph.edges[e].rotation for e in edges])
+    consistent = loop_angles_deg(rotations[sides]) <= max_error_deg
+    good = np.bincount(sides[consistent].ravel(), minlength=len(edges))
+    bad = np.bincount(sides[~consistent].ravel(), minlength=len(edges))
+    order = np.argsort(sides.ravel(), kind="stable")  # positions in sides.ravel(), grouped by edge
+    starts = np.searchsorted(sides.ravel()[order], np.arange(len(edges) + 1))
+    alive_edge, alive_tri = np.ones(len(edges), bool), np.ones(len(tris), bool)
     removed: list[tuple[int, int]] = []
     while True:
-        good: dict[tuple[int, int], int] = defaultdict(int)
-        bad: dict[tuple[int, int], int] = defaultdict(int)
-        for tri in triangles(graph):
-            target = good if cycle_error_deg(graph, tri) <= max_error_deg else bad
-            for a, b in itertools.combinations(tri, 2):
-                target[(a, b)] += 1
-        drop = [e for e in graph.edges if bad[e] > 0 and good[e] == 0]
-        if not drop:
-            # second pass: edges that fail in clearly more triangles than they pass
-            drop = [e for e in graph.edges if bad[e] > 2 * good[e] and bad[e] >= 2]
-        if not drop:
+        drop = alive_edge & (bad > 0) & (good == 0)
+        if not drop.any():  # second pass: edges that fail in clearly more triangles than they pass
+            drop = alive_edge & (bad > 2 * good) & (bad >= 2)
+        if not drop.any():
+            graph.remove(removed)
             return removed
         # drop the worst offenders first: they spoil the triangles of their good neighbours
-        worst = max(bad[e] - good[e] for e in drop)
-        drop = [e for e in drop if bad[e] - good[e] == worst]
-        graph.remove(drop)
-        removed += drop
+        margin = np.where(drop, bad - good, np.iinfo(np.int64).min)
+        drop = np.flatnonzero(margin == margin.max())
+        alive_edge[drop] = False
+        removed += [edges[e] for e in drop]
+        gone = np.unique(np.concatenate([order[starts[e]:starts[e + 1]] for e in drop]) // 3)
+        gone = gone[alive_tri[gone]]
+        alive_tri[gone] = False
+        np.subtract.at(good, sides[gone[consistent[gone]]].ravel(), 1)
+        np.subtract.at(bad, sides[gone[~consistent[gone]]].ravel(), 1)
 
 
 def connected_sets(adj: Mapping) -> list[set]:
