@@ -1,5 +1,6 @@
-"""``edm-sfm bench edm-speed``, ``bench render`` and ``bench dask``: how fast the EDM matcher, the data engine's
-renderer and matching on a Dask cluster run."""
+"""``edm-sfm bench edm-speed``, ``bench render``, ``bench dask`` and ``bench scale``: how fast the EDM matcher, the
+data engine's renderer and matching on a Dask cluster run, and how each stage of ``reconstruct`` grows with the
+capture."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ def register(benches: argparse._SubParsersAction) -> None:
     _add_edm_speed(benches)
     _add_render(benches)
     _add_dask(benches)
+    _add_scale(benches)
 
 
 def _add_edm_speed(benches: argparse._SubParsersAction) -> None:
@@ -109,4 +111,43 @@ def _cmd_dask(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="edm-sfm-bench-dask-sample-") as scratch:
         images = args.images or sample_panoramas(Path(scratch), args.panoramas, args.width)
         print(format_table(benchmark(images, args.matcher, args.workers, args.device)))
+    return 0
+
+
+def _add_scale(benches: argparse._SubParsersAction) -> None:
+    from ..bench import scale
+    from ..matching import MATCHERS
+
+    p = benches.add_parser("scale", parents=[common_parser()],
+                           help="time and peak memory of each stage of reconstruct for growing captures",
+                           description=describe(scale.__doc__))
+    p.add_argument("scene", type=Path,
+                   help="a walk-through with its true poses and at least max(--sizes) panoramas, e.g. WALK/scene_0000 "
+                   "of `edm-sfm data synth WALK --scenes 1 --views-per-scene 200 --size 512x256 --finish empty-home`")
+    p.add_argument("--sizes", type=int, nargs="+", default=[25, 50, 100, 200], metavar="N",
+                   help="panoramas of each run: the scene's first N (default: 25 50 100 200)")
+    p.add_argument("--work", type=Path, required=True, metavar="DIR",
+                   help="where each run's output folder is written (emptied first: every run starts afresh)")
+    p.add_argument("--matcher", choices=MATCHERS, default="aliked+sift", help="matcher (default %(default)s)")
+    p.add_argument("--top-k", type=int, default=10, metavar="K", help="--pairs retrieval's K (default %(default)s)")
+    p.add_argument("--max-size", type=int, default=0, metavar="PX",
+                   help="matching width, 0: the panoramas' own (default %(default)s)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch and OpenCV threads of each run, 0: the libraries' default (default %(default)s)")
+    p.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the result as JSON")
+    p.set_defaults(func=_cmd_scale)
+
+
+def _cmd_scale(args: argparse.Namespace) -> int:
+    from ..bench.scale import benchmark, format_table
+    from ..errors import InputError
+    from ..fileio import write_json
+
+    if args.top_k < 1 or args.max_size < 0 or args.threads < 0:
+        raise InputError("--top-k must be at least 1, --max-size and --threads at least 0")
+    result = benchmark(args.scene, args.sizes, args.work, args.matcher, args.top_k, args.max_size or None,
+                       args.threads, progress=not args.quiet)
+    if args.json is not None:
+        write_json(args.json, result)
+    print(format_table(result))
     return 0
