@@ -38,7 +38,17 @@ def tables(path) -> dict:
         return {name: db.execute(f"SELECT * FROM {name} ORDER BY rowid").fetchall() for name in names}
 
 
-def test_the_database_is_the_serial_one_and_a_rerun_sends_only_the_missing_pairs(five, cluster, tmp_path):
+def test_tasks_hold_as_many_pairs_as_take_about_the_task_time():
+    assert dist.ClusterMatching.batch(None) == 1  # nothing back yet
+    assert dist.ClusterMatching.batch(dist.TASK_SECONDS / 4) == 4
+    assert dist.ClusterMatching.batch(2.0) == 1 and dist.ClusterMatching.batch(0.0) == dist.MAX_BATCH
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_the_database_is_the_serial_one_and_a_rerun_sends_only_the_missing_pairs(five, cluster, tmp_path, monkeypatch,
+                                                                                 batch):
+    """One pair a task, or 3 (the last task of a run holding fewer): the same database."""
+    monkeypatch.setattr(dist.ClusterMatching, "batch", staticmethod(lambda seconds_per_pair: batch))
     infos = scan_folder(five)
     serial = {"matcher": "sift", "auto_mask": True}
     for pairs in ("sequential", "exhaustive"):  # 4 pairs, then the 6 others (a resumed run)

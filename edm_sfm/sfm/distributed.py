@@ -5,9 +5,11 @@ two-view verification run as Dask tasks on the workers; each worker process load
 (:func:`_matcher`). The results come back to ``reconstruct``'s process, which alone writes ``OUT`` (the feature
 cache and the database) in the order a serial run writes them, so the database is the same as a serial run's
 (bit for bit where the matcher is deterministic: the keypoint indices depend on the order of the pairs; EDM's
-matches depend on torch's thread count, one on a worker). At most :meth:`ClusterMatching.window` pairs are out at
-a time; a pair is written as soon as it and every pair before it are back, so an
-interrupted run keeps all but those few, and a re-run sends only the pairs not in the database.
+matches depend on torch's thread count, one on a worker). Consecutive pairs go out in tasks of as many as take
+about :data:`TASK_SECONDS` (Dask's own cost, some milliseconds of the scheduler's CPU a task, shares the cores
+with the workers on a small cluster), at most :meth:`ClusterMatching.window` tasks at a time; a pair is written as
+soon as it and every pair before it are back, so an interrupted run keeps all but those few, and a re-run sends only
+the pairs not in the database.
 
 Workers read the panoramas themselves, by the absolute path that ``reconstruct`` sees: the images folder (and
 ``--weights``) must be at the same path on every worker (a shared file system); ``OUT`` need not be. The pairs'
@@ -47,10 +49,20 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 CONNECT_TIMEOUT_S = 5.0  # an unreachable scheduler address fails after this long
-MIN_WINDOW = 8  # pairs out at a time: at least this many, and 4 per worker thread
+MIN_WINDOW = 8  # tasks out at a time: at least this many, and 4 per worker thread
+# a task holds as many consecutive pairs as take about this long (the running mean of the pairs' seconds on the
+# workers; one pair until the first is back), at most MAX_BATCH: a SIFT pair at 512 wide (0.07 s) then shares
+# Dask's cost of one task with 4 others
+TASK_SECONDS = 0.3
+MAX_BATCH = 16
 _MATCHERS_KEPT = 2  # matchers a worker keeps loaded (a long-lived cluster serving runs of other settings)
 _IMAGES_KEPT = 8  # panoramas a worker keeps decoded (EDM's pairs revisit images)
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
+# a local cluster's workers without Dask's statistical profiler (a stack sample of every thread each 10 ms, for the
+# dashboard) or GIL monitor: with them a SIFT pair at 2048 wide took 13 % more worker CPU seconds (52.1-52.6 s
+# against 43.9-46.3 s for 45 pairs, 2026-12-18); remote workers are started without them as the README shows
+LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False,
+                        "distributed.admin.system-monitor.gil.enabled": False}
 
 
 def require_dask() -> None:
@@ -71,10 +83,13 @@ def connect(address: str | None, workers: int | None) -> Iterator[Client]:
     quiet = logging.DEBUG if log.isEnabledFor(logging.DEBUG) else logging.WARNING
     logging.getLogger("distributed").setLevel(quiet)  # its INFO lines (every connection) only with -v
     if address is None:
-        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                          silence_logs=quiet) as local:
-            with Client(local) as client:
-                yield client
+        import dask
+
+        with dask.config.set(LOCAL_CLUSTER_CONFIG):  # the nannies hand it to every worker they start
+            local = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                 silence_logs=quiet)
+        with local, Client(local) as client:
+            yield client
         return
     try:
         client = Client(address, timeout=CONNECT_TIMEOUT_S)
@@ -202,22 +217,29 @@ def extract_task(spec: MatcherSpec, path: str, max_width: int | None) -> Feature
     return _matcher(spec).features(_read(path, max_width))
 
 
-def features_pair_task(spec: MatcherSpec, features_a: Features, features_b: Features, width_a: int,
-                       width_b: int) -> PairResult:
-    """One pair matched from its masked features and verified."""
-    matcher = _matcher(spec)
-    matches = match_features(matcher, features_a, features_b, width_a, width_b)
-    return verify(matcher, matches, features_a.size[0], spec.max_error_px, spec.min_inliers)
+def features_pairs_task(spec: MatcherSpec, features: dict[int, Features], widths: dict[int, int],
+                        pairs: list[tuple[int, int]]) -> tuple[list[PairResult], float]:
+    """Pairs matched from their panoramas' masked features (by index) and verified; with the seconds they took."""
+    started = time.perf_counter()
+    matcher, results = _matcher(spec), []
+    for i, j in pairs:
+        matches = match_features(matcher, features[i], features[j], widths[i], widths[j])
+        results.append(verify(matcher, matches, features[i].size[0], spec.max_error_px, spec.min_inliers))
+    return results, time.perf_counter() - started
 
 
-def images_pair_task(spec: MatcherSpec, info_a: ImageInfo, info_b: ImageInfo, max_width: int | None,
-                     mask_a: tuple | None, mask_b: tuple | None) -> PairResult:
-    """One pair matched from its panoramas (a matcher without per-image features: EDM), masked and verified."""
-    matcher = _matcher(spec)
-    rgb_a, rgb_b = _read(str(info_a.path), max_width), _read(str(info_b.path), max_width)
-    masks = {info.name: m for info, m in ((info_a, _unpack(mask_a)), (info_b, _unpack(mask_b))) if m is not None}
-    matches = match_pair(matcher, rgb_a, rgb_b, info_a, info_b, masks)
-    return verify(matcher, matches, rgb_a.shape[1], spec.max_error_px, spec.min_inliers)
+def images_pairs_task(spec: MatcherSpec, infos: dict[int, ImageInfo], max_width: int | None,
+                      masks: dict[int, tuple | None], pairs: list[tuple[int, int]]) -> tuple[list[PairResult], float]:
+    """Pairs matched from their panoramas (a matcher without per-image features: EDM), masked and verified; with
+    the seconds they took."""
+    started = time.perf_counter()
+    matcher, results = _matcher(spec), []
+    for i, j in pairs:
+        rgb_a, rgb_b = _read(str(infos[i].path), max_width), _read(str(infos[j].path), max_width)
+        unpacked = {infos[k].name: _unpack(masks[k]) for k in (i, j) if masks[k] is not None}
+        matches = match_pair(matcher, rgb_a, rgb_b, infos[i], infos[j], unpacked)
+        results.append(verify(matcher, matches, rgb_a.shape[1], spec.max_error_px, spec.min_inliers))
+    return results, time.perf_counter() - started
 
 
 def warm_up(client: Client, name: str, matcher_options: dict) -> None:
@@ -275,12 +297,19 @@ class ClusterMatching:
         self._window, self._window_at = MIN_WINDOW, 0.0
 
     def window(self) -> int:
-        """Pairs out at a time: 4 per worker thread (so that every worker stays busy while the one pair that
+        """Tasks out at a time: 4 per worker thread (so that every worker stays busy while the one pair that
         the next write waits for finishes), at least :data:`MIN_WINDOW`; asked of the scheduler once a second."""
         if time.monotonic() - self._window_at > 1.0:
             self._window = max(MIN_WINDOW, 4 * sum(self.client.nthreads().values()))
             self._window_at = time.monotonic()
         return self._window
+
+    @staticmethod
+    def batch(seconds_per_pair: float | None) -> int:
+        """Pairs in the next task: as many as take about :data:`TASK_SECONDS`, 1 to :data:`MAX_BATCH`."""
+        if seconds_per_pair is None:
+            return 1
+        return int(min(MAX_BATCH, max(1, round(TASK_SECONDS / max(seconds_per_pair, 1e-6)))))
 
     def extract(self, store: FeatureStore, infos: list[ImageInfo], spec: MatcherSpec | None = None) -> None:
         """The features of those of ``infos`` that ``store`` has neither in memory nor on disk, extracted on the
@@ -311,30 +340,36 @@ class ClusterMatching:
                                                   if infos[k].name in keys))
             located = [replace(info, path=Path(info.path).resolve()) for info in infos]
 
-        def submit(i: int, j: int) -> Future:
+        def submit(batch: list[tuple[int, int]]) -> Future:
+            ends = [k for pair in batch for k in pair]
             if store is not None:
-                features = [shared.get(k, lambda k=k: store.get(infos[k])) for k in (i, j)]
-                return self.client.submit(features_pair_task, spec, *features, infos[i].width, infos[j].width,
-                                          pure=False)
-            packed = [shared.get(keys[infos[k].name], lambda k=k: (np.packbits(masks[infos[k].name]),
-                                                                   masks[infos[k].name].shape))
-                      if infos[k].name in keys else None for k in (i, j)]
-            return self.client.submit(images_pair_task, spec, located[i], located[j], self.max_size,
-                                      *packed, pure=False)
+                features = {k: shared.get(k, lambda k=k: store.get(infos[k])) for k in ends}
+                return self.client.submit(features_pairs_task, spec, features, {k: infos[k].width for k in ends},
+                                          batch, pure=False)
+            packed = {k: shared.get(keys[infos[k].name], lambda k=k: (np.packbits(masks[infos[k].name]),
+                                                                      masks[infos[k].name].shape))
+                      if infos[k].name in keys else None for k in ends}
+            return self.client.submit(images_pairs_task, spec, {k: located[k] for k in ends}, self.max_size,
+                                      packed, batch, pure=False)
 
         out = as_completed()
-        index: dict[Future, int] = {}
+        index: dict[Future, tuple[int, int]] = {}  # a task's first pair (in todo) and its number of pairs
         back: dict[int, PairResult] = {}
-        sent = 0
+        sent, seconds_per_pair = 0, None
         for n, (i, j) in enumerate(todo):
-            while sent < len(todo) and sent - n < self.window():
-                future = submit(*todo[sent])
-                index[future] = sent
+            while sent < len(todo) and len(index) < self.window():
+                count = min(self.batch(seconds_per_pair), len(todo) - sent)
+                future = submit(todo[sent:sent + count])
+                index[future] = (sent, count)
                 out.add(future)
-                sent += 1
+                sent += count
             while n not in back:
                 future = next(out)
-                k = index.pop(future)
-                a, b = todo[k]
-                back[k] = _result(future, f"the pair {infos[a].name} - {infos[b].name}")
+                first, count = index.pop(future)
+                a, b = todo[first]
+                more = f" and the {count - 1} after it" if count > 1 else ""
+                results, seconds = _result(future, f"the pair {infos[a].name} - {infos[b].name}{more}")
+                mean = seconds / count
+                seconds_per_pair = mean if seconds_per_pair is None else 0.7 * seconds_per_pair + 0.3 * mean
+                back.update(zip(range(first, first + count), results))
             yield (i, j), back.pop(n)
