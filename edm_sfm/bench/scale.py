@@ -202,7 +202,7 @@ def format_table(result: dict) -> str:
     """Seconds (and peak MB above the baseline) per stage and size, with each stage's growth exponents."""
     rows = result["rows"]
     head = f"{'stage':<20}" + "".join(f"{str(r['panoramas']) + ' panos':>18}" for r in rows) + f"{'growth':>9}"
-    head += f"{'mem growth':>12}"
+    head += f"{'mem growth':>12}{'share':>8}"
     counts = [f"{r['pairs']} ({r['right']})" for r in rows]
     lines = [head, f"{'pairs (right)':<20}" + "".join(f"{c:>18}" for c in counts)]
     for stage, b in result["growth_seconds"].items():
@@ -213,13 +213,16 @@ def format_table(result: dict) -> str:
             cells.append("-" if s is None else f"{s['seconds']:.2f} s {memory}")
         flag = " !" if b is not None and b > FLAG_GROWTH else ""
         mem = result["growth_peak_mb"].get(stage)
+        last = rows[-1]["stages"].get(stage)
+        share = f"{100 * last['seconds'] / rows[-1]['total_s']:.1f} %" if last is not None else "-"
         lines.append(f"{stage:<20}" + "".join(f"{c:>18}" for c in cells)
-                     + f"{'-' if b is None else f'{b:.2f}':>9}{flag}"
-                     + f"{'-' if mem is None else f'{mem:.2f}':>12}")
+                     + f"{'-' if b is None else f'{b:.2f}':>9}{flag:<2}"
+                     + f"{'-' if mem is None else f'{mem:.2f}':>10}{share:>8}")
     lines.append(f"{'total':<20}" + "".join(f"{r['total_s']:>16.1f} s" for r in rows))
     lines.append(f"{'peak resident':<20}" + "".join(f"{r['peak_rss_mb']:>15.0f} MB" for r in rows))
     lines.append(f"matcher {result['matcher']}, --pairs retrieval --top-k {result['top_k']}, threads "
                  f"{result['threads'] or 'default'}; growth: b of seconds ~ pairs^b (! above {FLAG_GROWTH}); "
+                 "share: of the largest run's time; "
                  f"memory: peak resident above the libraries' baseline; load average {result['load_average']:.1f} "
                  f"on {result['cpus']} CPUs")
     return "\n".join(lines)
