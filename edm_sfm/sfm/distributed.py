@@ -59,8 +59,8 @@ _MATCHERS_KEPT = 2  # matchers a worker keeps loaded (a long-lived cluster servi
 _IMAGES_KEPT = 8  # panoramas a worker keeps decoded (EDM's pairs revisit images)
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
 # a local cluster's workers without Dask's statistical profiler (a stack sample of every thread each 10 ms, for the
-# dashboard) or GIL monitor: with them a SIFT pair at 2048 wide took 13 % more worker CPU seconds (52.1-52.6 s
-# against 43.9-46.3 s for 45 pairs, 2026-12-18); remote workers are started without them as the README shows
+# dashboard) or GIL monitor: with them 45 SIFT pairs at 2048 wide took 49-53 worker CPU seconds against 44-46 s in
+# two of three paired runs, the same in the third (2026-12-18); remote workers are started so as the README shows
 LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False,
                         "distributed.admin.system-monitor.gil.enabled": False}
 
