@@ -56,3 +56,19 @@ def test_scale_bench_runs_reconstruct_per_size_in_a_fresh_process(sample, tmp_pa
     assert "bundle_adjustment" in format_table(result)
     with pytest.raises(InputError, match="has 10 panoramas"):
         benchmark(sample["out_dir"], [4, 11], tmp_path / "work", matcher="sift", progress=False)
+
+
+def test_a_panorama_reconstruct_cannot_read_is_one_line(sample, tmp_path):
+    """The child's InputError comes back as the parent's, one line, not a traceback and a bare exit code."""
+    import shutil
+
+    from edm_sfm.bench.scale import benchmark
+    from edm_sfm.errors import InputError
+
+    scene = tmp_path / "scene"
+    shutil.copytree(sample["out_dir"] / "images", scene / "images")
+    shutil.copy(sample["out_dir"] / "poses.json", scene / "poses.json")
+    first = sorted((scene / "images").iterdir())[0]
+    first.write_bytes(b"not an image")
+    with pytest.raises(InputError, match=r"reconstruct of 2 panoramas: .*pano_000\.jpg: "):
+        benchmark(scene, [2], tmp_path / "work", matcher="sift", progress=False)

@@ -110,7 +110,11 @@ def _child(images: str, out: str, options: dict, threads: int) -> None:
     sampler = _MemorySampler()
     sampler.start()
     start = time.perf_counter()
-    report = reconstruct(images, out, ReconstructOptions(**options), progress=False)
+    try:
+        report = reconstruct(images, out, ReconstructOptions(**options), progress=False)
+    except InputError as error:  # one line for the parent to report (a traceback here would be lost work's noise)
+        (Path(images).parent / "scale_error.txt").write_text(str(error))  # beside images/: out may not exist
+        raise SystemExit(2) from None
     total = time.perf_counter() - start
     samples = sampler.stop()
     write_json(Path(out) / "scale_run.json", {
@@ -143,6 +147,9 @@ def run_size(scene: Path, names: list[str], work: Path, options: dict, threads: 
     child.start()
     child.join()
     if child.exitcode != 0:
+        error = work / "scale_error.txt"
+        if error.is_file():
+            raise InputError(f"reconstruct of {len(names)} panoramas: {error.read_text()}")
         raise RuntimeError(f"reconstruct of {len(names)} panoramas failed (exit code {child.exitcode}): see above")
     run = json.loads((work / "out" / "scale_run.json").read_text())
     report = json.loads((work / "out" / "report.json").read_text())
