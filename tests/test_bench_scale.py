@@ -59,7 +59,7 @@ def test_scale_bench_runs_reconstruct_per_size_in_a_fresh_process(sample, tmp_pa
 
 
 def test_a_panorama_reconstruct_cannot_read_is_one_line(sample, tmp_path):
-    """The child's InputError comes back as the parent's, one line, not a traceback and a bare exit code."""
+    """A panorama that reconstruct would refuse is one line before any run starts."""
     import shutil
 
     from edm_sfm.bench.scale import benchmark
@@ -70,5 +70,5 @@ def test_a_panorama_reconstruct_cannot_read_is_one_line(sample, tmp_path):
     shutil.copy(sample["out_dir"] / "poses.json", scene / "poses.json")
     first = sorted((scene / "images").iterdir())[0]
     first.write_bytes(b"not an image")
-    with pytest.raises(InputError, match=r"reconstruct of 2 panoramas: .*pano_000\.jpg: "):
+    with pytest.raises(InputError, match=r"pano_000\.jpg: "):
         benchmark(scene, [2], tmp_path / "work", matcher="sift", progress=False)

@@ -184,11 +184,12 @@ def benchmark(scene: Path, sizes: list[int], work: Path, matcher: str = "sift", 
     from edm_sfm.sfm.pipeline import ReconstructOptions
 
     from edm_sfm.data.pose_files import load_poses
+    from edm_sfm.images import scan_folder
 
     if not (scene / "images").is_dir():
         raise InputError(f"{scene}: not a scene written by `edm-sfm data synth` (no images/)")
     load_poses(scene)  # the truth is there (InputError if not) before any run starts
-    names = sorted(p.name for p in (scene / "images").iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
+    names = [info.name for info in scan_folder(scene / "images")]  # reconstruct's panoramas, checked up front
     if max(sizes) > len(names) or min(sizes) < 2:
         raise InputError(f"--sizes {' '.join(map(str, sizes))}: {scene} has {len(names)} panoramas, "
                          "each size must be between 2 and that")
