@@ -115,6 +115,26 @@ def test_turned_copy_is_matched_with_its_rotation(sample, detector, projection):
     assert np.all((matches.points_a[:, 0] >= 0) & (matches.points_a[:, 0] < 512))
 
 
+def test_keypoints_detected_upsampled_are_reported_at_the_panoramas_size(sample, matcher):
+    """detect_scale=2 detects on the panorama resized twice as large and halves the keypoints' pixels: the same
+    keypoints as detecting on that resized copy, and a turned copy is still matched with its rotation."""
+    import cv2
+
+    rgb = read_rgb(scan_folder(sample["out_dir"] / "images")[0].path, 256)
+    scaled = load_matcher("aliked", detect_scale=2.0, device="cpu")
+    features = scaled.features(rgb)
+    assert features.size == (256, 128)
+    big = load_matcher("aliked", detect_scale=1, device="cpu").features(
+        cv2.resize(rgb, (512, 256), interpolation=cv2.INTER_CUBIC))
+    np.testing.assert_allclose(features.points, big.points / 2.0, atol=1e-6)
+    rotation = look_rotation(2.9, 0.35, -0.2)
+    matches = scaled.match(rgb, rotate_erp(rgb, rotation))
+    pose = relative_pose(matches.bearings_a, matches.bearings_b, max_error_deg=1.0)  # a pixel is 1.4 degrees here
+    assert rotation_angle_deg(pose.rotation, rotation) < 0.6 and pose.num_inliers >= 50, pose.num_inliers
+    with pytest.raises(InputError, match="detect_scale"):
+        load_matcher("aliked", detect_scale=8.0, device="cpu")
+
+
 def test_twin_keypoints_of_the_polar_caps_land_on_their_pixels(sample, matcher):
     """Keypoints found on the turned copy are mapped back to the panorama: the colour there is the colour the
     detector saw (to resampling), and only the caps (beyond 45 degrees of latitude) come from the copy."""

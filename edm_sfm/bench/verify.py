@@ -161,7 +161,7 @@ def cached_matches(pair: Pair, matcher_name: str, matcher, work: Path) -> tuple[
             if all(k in data.files for k in _MATCH_FIELDS) and ("groups" in data.files or not pooled):
                 groups = data["groups"] if "groups" in data.files else None
                 return Matches(*(data[k] for k in _MATCH_FIELDS), groups), int(data["width"])
-    rgb_a, rgb_b = _read(pair, matcher_name)
+    rgb_a, rgb_b = _read(pair, matcher_name.partition(":")[0])
     m = matcher.match(rgb_a, rgb_b)
     item = {k: getattr(m, k) for k in _MATCH_FIELDS} | {"width": np.array(rgb_a.shape[1])}
     if m.groups is not None:
@@ -188,10 +188,12 @@ def run(pairs: list[Pair], matchers: list[str], work: Path, options: VerifyOptio
     pairs whose matches are already in ``work``)."""
     from ..matching import load_matcher
     from ..matching.base import verify_pair
+    from .two_view import parse_matcher_spec
 
     rows = []
-    for name in matchers:
-        matcher = load_matcher(name)
+    for name in matchers:  # a name or a spec with options (NAME:KEY=VALUE), the cache's folder
+        base, spec_options = parse_matcher_spec(name)
+        matcher = load_matcher(base, **spec_options)
         for pair in pairs:
             if cached_only and not (work / "matches" / name / pair.set / f"{pair.key}.npz").is_file():
                 continue

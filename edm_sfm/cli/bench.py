@@ -287,7 +287,9 @@ def _add_verify(benches: argparse._SubParsersAction) -> None:
     p.add_argument("--shared", type=Path, default=Path("../shared"),
                    help="folder with data/{replica360,polyhaven_indoor,sphorb_pairs,stella_vslam_pair} (used when "
                    "present; default %(default)s)")
-    p.add_argument("--matchers", default="sift,edm", help="comma-separated (default %(default)s)")
+    p.add_argument("--matchers", nargs="+", default=["sift,edm"], metavar="M",
+                   help="comma-separated, or specs with options one per argument (e.g. --matchers aliked+sift "
+                   "aliked:detect_scale=1) (default sift,edm)")
     p.add_argument("--per-scene", type=int, default=12, help="overlapping pairs per scene, and as many pairs across "
                    "scenes (default %(default)s)")
     p.add_argument("--sets", default=None, help="comma-separated subset of the sets")
@@ -318,7 +320,8 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     if args.sets:
         wanted = set(args.sets.split(","))
         pairs = [p for p in pairs if p.set in wanted]
-    rows = run(pairs, [m for m in args.matchers.split(",") if m], args.work, VerifyOptions(),
+    matchers = [m for item in args.matchers for m in ([item] if ":" in item else item.split(",")) if m]
+    rows = run(pairs, matchers, args.work, VerifyOptions(),
                progress=not args.json and not args.quiet, cached_only=args.cached_only)
     summary = summarize(rows)
     if args.json:

@@ -66,6 +66,10 @@ def add_aliked(p: argparse.ArgumentParser) -> None:
                    "(default %(default)s: the best on the empty-home benchmark)")
     p.add_argument("--max-keypoints", type=int, default=4096, metavar="N",
                    help="aliked / disk: keypoints per panorama (default %(default)s)")
+    p.add_argument("--detect-scale", default="auto", metavar="S",
+                   help="aliked / disk: detect on the panorama resized by S (keypoints are reported at its own "
+                   "size); auto: up to 2x for panoramas narrower than 2048, so that detection is at most 2048 wide, "
+                   "as SIFT detects on a 2x copy; 1: as it is, faster (default %(default)s)")
     p.add_argument("--device", default="auto", help="edm / aliked / disk: torch device, e.g. cpu or cuda (default: "
                    "cuda when there is one)")
 
@@ -77,7 +81,8 @@ def matcher_options(args: argparse.Namespace, matcher: str = "edm") -> dict:
     if matcher in ("aliked", "disk"):
         if args.max_keypoints < 1:
             raise InputError(f"--max-keypoints {args.max_keypoints}: must be at least 1")
-        return {"projection": args.projection, "max_keypoints": args.max_keypoints, "device": args.device}
+        return {"projection": args.projection, "max_keypoints": args.max_keypoints, "device": args.device,
+                "detect_scale": _detect_scale(args.detect_scale)}
     if matcher != "edm":
         return {}
     options = {"refine": args.refine} if getattr(args, "refine", None) is not None else {}
@@ -110,3 +115,16 @@ def dense_options(args: argparse.Namespace) -> DenseOptions:
     if args.epipolar_radius < 0:
         raise InputError("--epipolar-radius must be 0 or more")
     return DenseOptions(partners=args.partners, width=args.width, epipolar_radius=args.epipolar_radius)
+
+
+def _detect_scale(text: str) -> float | str:
+    """``--detect-scale``: "auto" or a number between 0.25 and 4."""
+    if text == "auto":
+        return text
+    try:
+        scale = float(text)
+    except ValueError:
+        raise InputError(f"--detect-scale {text}: must be auto or a number") from None
+    if not 0.25 <= scale <= 4.0:
+        raise InputError(f"--detect-scale {text}: must be between 0.25 and 4")
+    return scale

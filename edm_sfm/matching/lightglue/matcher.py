@@ -12,6 +12,7 @@ runs once per pair.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import torch
 
@@ -31,22 +32,36 @@ TWIN_TURN = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 # detector: (its models, the default model, the default detection threshold: ALIKED's scores are sigmoids,
 # DISK's heatmap is a logit, thresholded at 0 by its authors)
 DETECTORS = {"aliked": (tuple(CONFIGS), "aliked-n16", 0.2), "disk": (("disk",), "disk", 0.0)}
+# detect_scale="auto": panoramas narrower than this are detected upsampled towards it, at most twice
+AUTO_DETECT_WIDTH = 2048
+AUTO_MAX_SCALE = 2.0
+
+
+def auto_detect_scale(width: int) -> float:
+    """The default detection scale of a panorama ``width`` pixels wide: up to 2x (SIFT's first octave does the
+    same), so that the detection is at most :data:`AUTO_DETECT_WIDTH` wide; 1 at and above that width."""
+    return min(AUTO_MAX_SCALE, max(1.0, AUTO_DETECT_WIDTH / float(width)))
 
 
 class LightGlueMatcher:
     """``load_matcher(detector, model=None, projection="erp", max_keypoints=4096, detection_threshold=None,
-    match_threshold=0.1, fov=100, view_scale=1.0, device="auto")`` with ``detector`` "aliked" or "disk".
+    match_threshold=0.1, fov=100, view_scale=1.0, detect_scale="auto", device="auto")`` with ``detector``
+    "aliked" or "disk".
 
     ``model`` and ``detection_threshold`` default to the detector's (:data:`DETECTORS`); ``max_keypoints`` is
     per panorama (the best by score); ``view_scale`` sets the cube views' resolution against the panorama's at
-    the equator; ``match_threshold`` is LightGlue's minimum match probability.
+    the equator; ``detect_scale`` resizes the panorama by that factor before detection (2: detect on it
+    upsampled twice, as SIFT's first octave does; "auto": :func:`auto_detect_scale`); the keypoints are
+    reported at the panorama's own size;
+    ``match_threshold`` is LightGlue's minimum match probability.
     """
 
     match_probabilities = True  # LightGlue's match probabilities (see matching.base.verify_traits)
 
     def __init__(self, detector: str = "aliked", model: str | None = None, projection: str = "erp",
                  max_keypoints: int = 4096, detection_threshold: float | None = None, match_threshold: float = 0.1,
-                 fov: float = 100.0, view_scale: float = 1.0, device: str | None = "auto"):
+                 fov: float = 100.0, view_scale: float = 1.0, detect_scale: float | str = "auto",
+                 device: str | None = "auto"):
         if detector not in DETECTORS:
             raise InputError(f"unknown detector {detector!r} (choose from: {', '.join(DETECTORS)})")
         models, default_model, default_threshold = DETECTORS[detector]
@@ -56,16 +71,20 @@ class LightGlueMatcher:
             raise InputError(f"unknown {detector} model {model!r} (choose from: {', '.join(models)})")
         if projection not in PROJECTIONS:
             raise InputError(f"unknown projection {projection!r} (choose from: {', '.join(PROJECTIONS)})")
+        if detect_scale != "auto" and not (isinstance(detect_scale, (int, float)) and 0.25 <= detect_scale <= 4.0):
+            raise InputError(f"detect_scale {detect_scale}: must be auto or between 0.25 and 4")
         if not 90.0 <= fov < 170.0:
             raise InputError(f"fov {fov}: the cube views need 90 <= fov < 170 degrees")
         self.projection, self.max_keypoints = projection, int(max_keypoints)
         self.detection_threshold, self.match_threshold = detection_threshold, match_threshold
         self.fov, self.view_scale = fov, view_scale
+        self.detect_scale = detect_scale if detect_scale == "auto" else float(detect_scale)
         self.name, self.device = detector, resolve_device(device)
         self.extractor = (Aliked(model) if detector == "aliked" else Disk()).to(self.device)
         self.glue = LightGlue(detector).to(self.device)
         self.feature_key = (f"{model}-{projection}-k{self.max_keypoints}-t{detection_threshold:g}"
-                            + (f"-fov{fov:g}-s{view_scale:g}" if projection == "cube" else ""))
+                            + (f"-fov{fov:g}-s{view_scale:g}" if projection == "cube" else "")
+                            + ("" if self.detect_scale == 1.0 else f"-x{self.detect_scale}"))
 
     def _detect(self, image: np.ndarray, valid: np.ndarray | None, max_keypoints: int):
         tensor = torch.from_numpy(np.ascontiguousarray(image)).to(self.device).permute(2, 0, 1).float() / 255.0
@@ -85,6 +104,11 @@ class LightGlueMatcher:
 
     def features(self, rgb: np.ndarray) -> Features:
         """Keypoints of one panorama (ERP pixels of ``rgb``), 128-d descriptors, detection scores."""
+        size = rgb.shape[1], rgb.shape[0]
+        scale = auto_detect_scale(size[0]) if self.detect_scale == "auto" else self.detect_scale
+        if scale != 1.0:  # detect at another size, report at the panorama's own
+            shape = (max(8, round(size[0] * scale)), max(4, round(size[1] * scale)))
+            rgb = cv2.resize(rgb, shape, interpolation=cv2.INTER_CUBIC if scale > 1 else cv2.INTER_AREA)
         height, width = rgb.shape[:2]
         if self.projection in ("erp", "twin"):
             points, descriptors, scores = self._detect_erp(rgb)
@@ -104,7 +128,8 @@ class LightGlueMatcher:
                 parts.append((view.to_erp_pixels(p, width, height), d, s))
             points, descriptors, scores = (np.concatenate(x) for x in zip(*parts))
         best = np.argsort(-scores, kind="stable")[: self.max_keypoints]
-        return Features(points[best], descriptors[best].astype(np.float32), scores[best], (width, height))
+        points = points[best] * np.array([size[0] / width, size[1] / height])  # pixel edges map to pixel edges
+        return Features(points, descriptors[best].astype(np.float32), scores[best], size)
 
     def match_features(self, features_a: Features, features_b: Features) -> Matches:
         def positions(f: Features) -> torch.Tensor:
