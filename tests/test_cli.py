@@ -82,9 +82,12 @@ def test_help_teaches():
     assert "examples:" in edm_sfm("--help", check_rc=0).stdout
 
 
-def test_bad_option_exits_2_before_work(sample, tmp_path):
-    result = edm_sfm("reconstruct", sample["out_dir"] / "images", tmp_path / "out", "--matcher", "sift",
-                     "--mapper", "gtsam", "--scale-from", "camera-height=tall", check_rc=2)
+@pytest.mark.parametrize("bad", [("--matcher", "sift", "--scale-from", "camera-height=tall"),
+                                 ("--matcher", "aliked", "--detect-scale", "9"),
+                                 ("--matcher", "aliked+sift", "--detect-scale", "twice")])
+def test_bad_option_exits_2_before_work(sample, tmp_path, bad):
+    result = edm_sfm("reconstruct", sample["out_dir"] / "images", tmp_path / "out", "--mapper", "gtsam", *bad,
+                     check_rc=2)
     assert result.stderr.startswith("edm-sfm: error: ") and "Traceback" not in result.stderr
     assert not (tmp_path / "out").exists()
 
