@@ -135,6 +135,13 @@ def test_keypoints_detected_upsampled_are_reported_at_the_panoramas_size(sample,
         load_matcher("aliked", detect_scale=8.0, device="cpu")
 
 
+def test_auto_detect_scale_upsamples_only_below_2048():
+    """"auto" detects a 1024-wide panorama at 2x, a 1600-wide one at 2048 wide, 2048 and more as they are."""
+    from edm_sfm.matching.lightglue.matcher import auto_detect_scale
+
+    assert [auto_detect_scale(w) for w in (320, 1024, 1600, 2048, 4096)] == [2.0, 2.0, 1.28, 1.0, 1.0]
+
+
 def test_twin_keypoints_of_the_polar_caps_land_on_their_pixels(sample, matcher):
     """Keypoints found on the turned copy are mapped back to the panorama: the colour there is the colour the
     detector saw (to resampling), and only the caps (beyond 45 degrees of latitude) come from the copy."""

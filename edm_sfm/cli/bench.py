@@ -289,7 +289,7 @@ def _add_verify(benches: argparse._SubParsersAction) -> None:
                    "present; default %(default)s)")
     p.add_argument("--matchers", nargs="+", default=["sift,edm"], metavar="M",
                    help="comma-separated, or specs with options one per argument (e.g. --matchers aliked+sift "
-                   "aliked:detect_scale=1) (default sift,edm)")
+                   "aliked:detect_scale=2) (default sift,edm)")
     p.add_argument("--per-scene", type=int, default=12, help="overlapping pairs per scene, and as many pairs across "
                    "scenes (default %(default)s)")
     p.add_argument("--sets", default=None, help="comma-separated subset of the sets")

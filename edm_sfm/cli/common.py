@@ -66,10 +66,11 @@ def add_aliked(p: argparse.ArgumentParser) -> None:
                    "(default %(default)s: the best on the empty-home benchmark)")
     p.add_argument("--max-keypoints", type=int, default=4096, metavar="N",
                    help="aliked / disk: keypoints per panorama (default %(default)s)")
-    p.add_argument("--detect-scale", default="auto", metavar="S",
+    p.add_argument("--detect-scale", default="1", metavar="S",
                    help="aliked / disk: detect on the panorama resized by S (keypoints are reported at its own "
                    "size); auto: up to 2x for panoramas narrower than 2048, so that detection is at most 2048 wide, "
-                   "as SIFT detects on a 2x copy; 1: as it is, faster (default %(default)s)")
+                   "as SIFT detects on a 2x copy: better two-view poses, but more wrong pairs verified on whole "
+                   "tours, 3-5x the time and the memory of a 2048-wide run (default %(default)s: as it is)")
     p.add_argument("--device", default="auto", help="edm / aliked / disk: torch device, e.g. cpu or cuda (default: "
                    "cuda when there is one)")
 

@@ -38,21 +38,22 @@ AUTO_MAX_SCALE = 2.0
 
 
 def auto_detect_scale(width: int) -> float:
-    """The default detection scale of a panorama ``width`` pixels wide: up to 2x (SIFT's first octave does the
+    """``detect_scale="auto"`` for a panorama ``width`` pixels wide: up to 2x (SIFT's first octave does the
     same), so that the detection is at most :data:`AUTO_DETECT_WIDTH` wide; 1 at and above that width."""
     return min(AUTO_MAX_SCALE, max(1.0, AUTO_DETECT_WIDTH / float(width)))
 
 
 class LightGlueMatcher:
     """``load_matcher(detector, model=None, projection="erp", max_keypoints=4096, detection_threshold=None,
-    match_threshold=0.1, fov=100, view_scale=1.0, detect_scale="auto", device="auto")`` with ``detector``
+    match_threshold=0.1, fov=100, view_scale=1.0, detect_scale=1.0, device="auto")`` with ``detector``
     "aliked" or "disk".
 
     ``model`` and ``detection_threshold`` default to the detector's (:data:`DETECTORS`); ``max_keypoints`` is
     per panorama (the best by score); ``view_scale`` sets the cube views' resolution against the panorama's at
     the equator; ``detect_scale`` resizes the panorama by that factor before detection (2: detect on it
     upsampled twice, as SIFT's first octave does; "auto": :func:`auto_detect_scale`); the keypoints are
-    reported at the panorama's own size;
+    reported at the panorama's own size. It stays 1 by default: upsampled, two-view poses are better, but on whole
+    rendered tours at 1024 wide the verifier let 8 wrong pairs through instead of 1 (README, "Real 360° captures").
     ``match_threshold`` is LightGlue's minimum match probability.
     """
 
@@ -60,7 +61,7 @@ class LightGlueMatcher:
 
     def __init__(self, detector: str = "aliked", model: str | None = None, projection: str = "erp",
                  max_keypoints: int = 4096, detection_threshold: float | None = None, match_threshold: float = 0.1,
-                 fov: float = 100.0, view_scale: float = 1.0, detect_scale: float | str = "auto",
+                 fov: float = 100.0, view_scale: float = 1.0, detect_scale: float | str = 1.0,
                  device: str | None = "auto"):
         if detector not in DETECTORS:
             raise InputError(f"unknown detector {detector!r} (choose from: {', '.join(DETECTORS)})")
