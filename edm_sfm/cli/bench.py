@@ -130,6 +130,11 @@ def _cmd_sfm(args: argparse.Namespace) -> int:
             print("gtsam stages (s):", doc["timing"]["mappers"]["gtsam"]["seconds"])
     return 0
 
+def _matchers(items: list[str]) -> list[str]:
+    """``--matchers``: each argument a spec with options (NAME:KEY=VALUE,...) or comma-separated names."""
+    return [m for item in items for m in ([item] if ":" in item else item.split(",")) if m]
+
+
 def _ints(text: str) -> list[int]:
     """``"10,30"`` -> [10, 30]."""
     return [int(x) for x in text.split(",") if x]
@@ -199,7 +204,7 @@ def _cmd_tour(args: argparse.Namespace) -> int:
     from ..data.generate import dataset_scenes
 
     scenes = dataset_scenes(args.dataset, args.scenes)
-    matchers = [m for item in args.matchers for m in ([item] if ":" in item else item.split(",")) if m]
+    matchers = _matchers(args.matchers)
     mappers = [m for m in args.mappers.split(",") if m]
     for mapper in mappers:
         if mapper not in MAPPERS:
@@ -320,7 +325,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     if args.sets:
         wanted = set(args.sets.split(","))
         pairs = [p for p in pairs if p.set in wanted]
-    matchers = [m for item in args.matchers for m in ([item] if ":" in item else item.split(",")) if m]
+    matchers = _matchers(args.matchers)
     rows = run(pairs, matchers, args.work, VerifyOptions(),
                progress=not args.json and not args.quiet, cached_only=args.cached_only)
     summary = summarize(rows)

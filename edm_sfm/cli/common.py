@@ -70,7 +70,7 @@ def add_aliked(p: argparse.ArgumentParser) -> None:
                    help="aliked / disk: detect on the panorama resized by S (keypoints are reported at its own "
                    "size); auto: up to 2x for panoramas narrower than 2048, so that detection is at most 2048 wide, "
                    "as SIFT detects on a 2x copy: better two-view poses, but more wrong pairs verified on whole "
-                   "tours, 3-5x the time and the memory of a 2048-wide run (default %(default)s: as it is)")
+                   "tours, 4-6x the time and the memory of a 2048-wide run (default %(default)s: as it is)")
     p.add_argument("--device", default="auto", help="edm / aliked / disk: torch device, e.g. cpu or cuda (default: "
                    "cuda when there is one)")
 
@@ -119,13 +119,15 @@ def dense_options(args: argparse.Namespace) -> DenseOptions:
 
 
 def _detect_scale(text: str) -> float | str:
-    """``--detect-scale``: "auto" or a number between 0.25 and 4."""
+    """``--detect-scale``: "auto" or a number in the matcher's range (checked here, before any work starts)."""
+    from ..matching.lightglue.matcher import DETECT_SCALES
+
     if text == "auto":
         return text
     try:
         scale = float(text)
     except ValueError:
         raise InputError(f"--detect-scale {text}: must be auto or a number") from None
-    if not 0.25 <= scale <= 4.0:
-        raise InputError(f"--detect-scale {text}: must be between 0.25 and 4")
+    if not DETECT_SCALES[0] <= scale <= DETECT_SCALES[1]:
+        raise InputError(f"--detect-scale {text}: must be between {DETECT_SCALES[0]:g} and {DETECT_SCALES[1]:g}")
     return scale

@@ -35,6 +35,7 @@ DETECTORS = {"aliked": (tuple(CONFIGS), "aliked-n16", 0.2), "disk": (("disk",), 
 # detect_scale="auto": panoramas narrower than this are detected upsampled towards it, at most twice
 AUTO_DETECT_WIDTH = 2048
 AUTO_MAX_SCALE = 2.0
+DETECT_SCALES = (0.25, 4.0)  # the detect_scale factors allowed
 
 
 def auto_detect_scale(width: int) -> float:
@@ -72,8 +73,9 @@ class LightGlueMatcher:
             raise InputError(f"unknown {detector} model {model!r} (choose from: {', '.join(models)})")
         if projection not in PROJECTIONS:
             raise InputError(f"unknown projection {projection!r} (choose from: {', '.join(PROJECTIONS)})")
-        if detect_scale != "auto" and not (isinstance(detect_scale, (int, float)) and 0.25 <= detect_scale <= 4.0):
-            raise InputError(f"detect_scale {detect_scale}: must be auto or between 0.25 and 4")
+        low, high = DETECT_SCALES
+        if detect_scale != "auto" and not (isinstance(detect_scale, (int, float)) and low <= detect_scale <= high):
+            raise InputError(f"detect_scale {detect_scale}: must be auto or between {low:g} and {high:g}")
         if not 90.0 <= fov < 170.0:
             raise InputError(f"fov {fov}: the cube views need 90 <= fov < 170 degrees")
         self.projection, self.max_keypoints = projection, int(max_keypoints)
