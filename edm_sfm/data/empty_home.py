@@ -33,12 +33,13 @@ def palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_r
     white or dark trim, the bright window exterior."""
     wall_base = WHITES[int(rng.integers(len(WHITES)))]
 
-    def paint(name: str, rgb, grain: float) -> int:
-        return b.material(name, tx.paint(_texels((3.0, 3.0)), tuple(rgb), rng, grain), (3.0, 3.0))
+    def paint(name: str, rgb, grain: float, size_m: tuple[float, float] = (3.0, 3.0)) -> int:
+        return b.material(name, tx.paint(_texels(size_m), tuple(rgb), rng, grain), size_m)
 
-    walls = [paint("wall_white", tx.jitter_colour(wall_base, rng, 0.02), rng.uniform(0.004, 0.012))
+    # walls and ceilings as large as a room (interiors.WALL_M / PLAIN_M): their faint roller grain never repeats
+    walls = [paint("wall_white", tx.jitter_colour(wall_base, rng, 0.02), rng.uniform(0.004, 0.012), interiors.WALL_M)
              for _ in range(n_rooms)]
-    ceilings = [paint("ceiling_white", (0.94, 0.94, 0.93), 0.006) for _ in range(n_rooms)]
+    ceilings = [paint("ceiling_white", (0.94, 0.94, 0.93), 0.006, interiors.PLAIN_M) for _ in range(n_rooms)]
     floors = [floor(b, rng, pool.split) for _ in range(n_rooms)]
     trim = (0.95, 0.95, 0.94) if rng.random() < 0.7 else tuple(tx.jitter_colour((0.35, 0.25, 0.18), rng, 0.2))
     exterior = tx.random_crop(tx.photo(pool.colour[int(rng.integers(len(pool.colour)))]), _texels((1.2, 1.2)), rng)

@@ -38,7 +38,7 @@ from edm_sfm.data.render import render_view
 from edm_sfm.data.scenes import generate_scene
 from edm_sfm.errors import InputError
 
-FORMAT_VERSION = 2  # 2: ambient occlusion on a coarser grid, more suites and corridors
+FORMAT_VERSION = 3  # 2: ambient occlusion on a coarser grid, more suites and corridors; 3: walls never repeat
 
 
 @dataclass(frozen=True)

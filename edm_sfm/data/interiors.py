@@ -18,6 +18,13 @@ DATA_TEXELS_PER_M = 110.0  # texture resolution of generated scenes (a 640-wide 
 # were) they gave panoramas one period apart a second, false match that fitted perfectly (gtsam placed two
 # groups of three panoramas of the textureless and mixed test tours exactly 3.0 m off)
 PLAIN_M = (12.0, 12.0)
+# Walls: world-aligned along the wall, one material per room, so every wall of a room would show the same band of
+# it; each wall plane of a room gets its own band instead (a 3 m brick patch on all four walls gave bench verify's
+# rendered rooms their wrong accepted poses: 90° and 180° turns). A band is taller than any wall (ceilings are at
+# most 3.25 m), and a room's material holds WALL_BANDS of them and is as long as PLAIN_M.
+WALL_BAND_M = 3.3
+WALL_BANDS = 8
+WALL_M = (PLAIN_M[0], WALL_BAND_M * WALL_BANDS)
 
 
 def _runs(keys: np.ndarray) -> list[tuple[int, int]]:
@@ -93,17 +100,17 @@ def _palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_
     def wall() -> int:
         r = rng.random()
         if r < 0.5 or finish == "textureless":  # plain paint: the textureless case real tours are full of
-            return mat("wall_paint", paint, PLAIN_M, rgb=paint_colour(), grain=rng.uniform(0.005, 0.03))
+            return mat("wall_paint", paint, WALL_M, rgb=paint_colour(), grain=rng.uniform(0.005, 0.03))
         if r < 0.7:
-            return mat("wall_pictures", tx.collage, (4.0, 3.0), names=pool.colour + pool.grey,
+            return mat("wall_pictures", tx.collage, WALL_M, names=pool.colour + pool.grey,
                        background=paint_colour(), max_cell=int(rng.integers(120, 260)))
         if r < 0.82:
-            return mat("wall_bricks", tx.bricks, (3.0, 3.0), names=pool.detail,
+            return mat("wall_bricks", tx.bricks, WALL_M, names=pool.detail,
                        base=tuple(tx.jitter_colour((0.6, 0.32, 0.24), rng, 0.2)))
         if r < 0.92:
-            return mat("wall_plaster", tx.tinted, (3.0, 3.0), rgb=paint_colour(), strength=rng.uniform(0.05, 0.2),
+            return mat("wall_plaster", tx.tinted, WALL_M, rgb=paint_colour(), strength=rng.uniform(0.05, 0.2),
                        names=pool.detail)
-        return mat("wall_mural", tx.photo_tiles, (4.0, 3.0), tile=int(rng.integers(60, 140)),
+        return mat("wall_mural", tx.photo_tiles, WALL_M, tile=int(rng.integers(60, 140)),
                    names=pool.colour + pool.grey)
 
     def floor() -> int:
@@ -146,8 +153,8 @@ def _palette(b: SceneBuilder, rng: np.random.Generator, pool: tx.TexturePool, n_
 def shell(b: SceneBuilder, plan: Plan, pal: Palette, rng: np.random.Generator,
            shifts: list[tuple[float, float]] | None = None) -> list[tuple]:
     """Floors, ceilings and walls of a plan (``shifts``: per space, the texture offset of its surfaces; default
-    random). Returns the wall runs that meet the floor, (axis, line, start, end, normal sign, label): windows
-    may go on them."""
+    random; each wall plane of a space also gets its own band of the wall material, :data:`WALL_BANDS`). Returns
+    the wall runs that meet the floor, (axis, line, start, end, normal sign, label): windows may go on them."""
     lab, heights = plan.labels, plan.heights
     shifts = [tuple(rng.uniform(0, 3, 2)) for _ in heights] if shifts is None else shifts
     for label in range(len(heights)):
@@ -161,6 +168,7 @@ def shell(b: SceneBuilder, plan: Plan, pal: Palette, rng: np.random.Generator,
             b.add(_world_rect((cx, 0.0, cz), (0, -1, 0), size, floor, shifts[label]))
             b.add(_world_rect((cx, -heights[label], cz), (0, 1, 0), size, ceiling, shifts[label]))
     exterior = []
+    bands: dict[tuple, int] = {}  # (space, axis, line, normal sign) -> its band, in order of appearance
     h = np.array(heights + [0.0])  # index -1 (solid) -> 0
     for axis in (0, 1):
         a = lab if axis == 0 else lab.T
@@ -182,7 +190,9 @@ def shell(b: SceneBuilder, plan: Plan, pal: Palette, rng: np.random.Generator,
                     normal = [0.0, 0.0, 0.0]
                     normal[0 if axis == 0 else 2] = -sign
                     material = pal.frame if label in plan.doors else pal.walls[plan.room_of[label]]
-                    b.add(_world_rect(centre, normal, ((e - s) * CELL, hi - lo), material, shifts[label]))
+                    band = bands.setdefault((label, axis, k, sign), len([key for key in bands if key[0] == label]))
+                    shift = (shifts[label][0], shifts[label][1] + WALL_BAND_M * (band % WALL_BANDS))
+                    b.add(_world_rect(centre, normal, ((e - s) * CELL, hi - lo), material, shift))
                     if far[s] == SOLID and label not in plan.doors:
                         exterior.append((axis, line, s * CELL, e * CELL, -sign, label))
     return exterior
