@@ -9,7 +9,8 @@ supports the identity rotation. It is found before matching, at 256x128 (each im
    is the same: fixed structure, the kind that makes matches (a plain carpet or ceiling that looks the same
    everywhere has no gradient and is no seed; an edge that moves between panoramas agrees in few);
 3. seed components are kept when long (an outline) or when many of their seeds are *identical* (the same
-   gradient vector, not only its direction); they are closed, the cap between a pole and a component that
+   gradient vector, not only its direction), and only where they reach :data:`POLE_REACH_DEG` from the horizon
+   (mounts and logos sit at the poles); they are closed, the cap between a pole and a component that
    rings it is filled (a tripod's hub: open to the nadir), so are the regions they enclose (wrapping round
    the seam; the largest region is the scene and never filled), and the result eroded by a pixel (the
    gradient reaches a pixel beyond an edge).
@@ -42,6 +43,10 @@ MAX_IMAGES = 150  # larger captures: an evenly spaced subset of this many
 MAX_FRACTION = 0.25  # of the sphere; more than this is no tripod but a camera that did not move
 MIN_COMPONENT = 150  # seed pixels of a component kept for its length (256x128: 1 px = 1.4 deg) ...
 MIN_IDENTICAL = 20  # ... or for this many identical seeds in it
+# camera-fixed content sits around the mount or at a pole (a tripod, a hand, a logo): a component is kept only where
+# it reaches this far from the horizon (a room's wall-ceiling edge, at about the same elevation in every panorama of
+# a small, box-shaped room, is no such thing)
+POLE_REACH_DEG = 45.0
 AGREEMENT = 0.6  # fraction of the panoramas (and at least MIN_IMAGES) that must agree at a seed
 MIN_GRADIENT = 0.03  # of the exposure-normalised grey level, per pixel at 256x128
 
@@ -227,11 +232,15 @@ def _seeds(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _clean(seeds: np.ndarray, identical: np.ndarray, close_radius: int = 2) -> np.ndarray:
     """Seed components kept when long (:data:`MIN_COMPONENT` pixels) or holding :data:`MIN_IDENTICAL`
-    identical seeds; then closed, their polar caps and the regions they enclose filled, eroded by a pixel."""
+    identical seeds, and reaching :data:`POLE_REACH_DEG` from the horizon; then closed, their polar caps and the
+    regions they enclose filled, eroded by a pixel."""
     labels, count = _label_wrapped(seeds)
     sizes = np.bincount(labels.ravel(), minlength=count + 1)
     strong = np.bincount(labels[identical], minlength=count + 1)
-    keep = ((sizes >= MIN_COMPONENT) | (strong >= MIN_IDENTICAL))[labels] & (labels > 0)
+    height = seeds.shape[0]
+    polar = np.abs((np.arange(height) + 0.5) / height * 180.0 - 90.0) >= POLE_REACH_DEG
+    reaches = np.bincount(labels[polar].ravel(), minlength=count + 1) > 0
+    keep = (((sizes >= MIN_COMPONENT) | (strong >= MIN_IDENTICAL)) & reaches)[labels] & (labels > 0)
     if not keep.any():
         return keep
     closed = _fill_caps(_wrap(ndimage.binary_closing, keep, close_radius + 1, structure=_disk(close_radius)) | keep)
