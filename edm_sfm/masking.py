@@ -74,8 +74,7 @@ class CameraFixedMask:
         """(top, bottom) latitude of the masked rows, degrees, positive downwards (nadir = 90)."""
         if self.mask is None:
             return None
-        rows = np.flatnonzero(self.mask.any(axis=1))
-        latitude = (rows + 0.5) / self.mask.shape[0] * 180.0 - 90.0
+        latitude = row_latitudes_deg(self.mask.shape[0])[self.mask.any(axis=1)]
         return float(latitude.min() - 90.0 / self.mask.shape[0]), float(latitude.max() + 90.0 / self.mask.shape[0])
 
     @property
@@ -99,6 +98,11 @@ class CameraFixedMask:
             "sphere_fraction": round(self.fraction, 5), "from_nadir_deg": round(self.from_nadir_deg, 2),
             "latitudes_deg": None if lat is None else [round(lat[0], 2), round(lat[1], 2)],
         }
+
+
+def row_latitudes_deg(height: int) -> np.ndarray:
+    """The latitude of each row's centre, degrees, positive downwards (the convention of :mod:`edm_sfm.sphere`)."""
+    return (np.arange(height) + 0.5) / height * 180.0 - 90.0
 
 
 def sphere_fraction(mask: np.ndarray) -> float:
@@ -237,8 +241,7 @@ def _clean(seeds: np.ndarray, identical: np.ndarray, close_radius: int = 2) -> n
     labels, count = _label_wrapped(seeds)
     sizes = np.bincount(labels.ravel(), minlength=count + 1)
     strong = np.bincount(labels[identical], minlength=count + 1)
-    height = seeds.shape[0]
-    polar = np.abs((np.arange(height) + 0.5) / height * 180.0 - 90.0) >= POLE_REACH_DEG
+    polar = np.abs(row_latitudes_deg(seeds.shape[0])) >= POLE_REACH_DEG
     reaches = np.bincount(labels[polar].ravel(), minlength=count + 1) > 0
     keep = (((sizes >= MIN_COMPONENT) | (strong >= MIN_IDENTICAL)) & reaches)[labels] & (labels > 0)
     if not keep.any():

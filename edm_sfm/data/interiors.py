@@ -21,7 +21,8 @@ PLAIN_M = (12.0, 12.0)
 # Walls: world-aligned along the wall, one material per room, so every wall of a room would show the same band of
 # it; each wall plane of a room gets its own band instead (a 3 m brick patch on all four walls gave bench verify's
 # rendered rooms their wrong accepted poses: 90° and 180° turns). A band is taller than any wall (ceilings are at
-# most 3.25 m), and a room's material holds WALL_BANDS of them and is as long as PLAIN_M.
+# most 3.25 m), and a room's material holds WALL_BANDS of them (a space with more wall planes reuses them from the
+# first) and is as long as PLAIN_M.
 WALL_BAND_M = 3.3
 WALL_BANDS = 8
 WALL_M = (PLAIN_M[0], WALL_BAND_M * WALL_BANDS)
@@ -168,7 +169,7 @@ def shell(b: SceneBuilder, plan: Plan, pal: Palette, rng: np.random.Generator,
             b.add(_world_rect((cx, 0.0, cz), (0, -1, 0), size, floor, shifts[label]))
             b.add(_world_rect((cx, -heights[label], cz), (0, 1, 0), size, ceiling, shifts[label]))
     exterior = []
-    bands: dict[tuple, int] = {}  # (space, axis, line, normal sign) -> its band, in order of appearance
+    bands: dict[int, dict] = {}  # space -> {(axis, line, normal sign): its band, in order of appearance}
     h = np.array(heights + [0.0])  # index -1 (solid) -> 0
     for axis in (0, 1):
         a = lab if axis == 0 else lab.T
@@ -190,7 +191,8 @@ def shell(b: SceneBuilder, plan: Plan, pal: Palette, rng: np.random.Generator,
                     normal = [0.0, 0.0, 0.0]
                     normal[0 if axis == 0 else 2] = -sign
                     material = pal.frame if label in plan.doors else pal.walls[plan.room_of[label]]
-                    band = bands.setdefault((label, axis, k, sign), len([key for key in bands if key[0] == label]))
+                    planes = bands.setdefault(label, {})
+                    band = planes.setdefault((axis, k, sign), len(planes))
                     shift = (shifts[label][0], shifts[label][1] + WALL_BAND_M * (band % WALL_BANDS))
                     b.add(_world_rect(centre, normal, ((e - s) * CELL, hi - lo), material, shift))
                     if far[s] == SOLID and label not in plan.doors:
