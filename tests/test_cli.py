@@ -30,7 +30,7 @@ def reconstruction(sample, tmp_path_factory):
 
 def test_reconstruct_registers_every_panorama_accurately(sample, reconstruction):
     report = json.loads((reconstruction / "report.json").read_text())
-    assert report["images"] == report["registered"] == len(sample["names"])
+    assert report["images"] == report["registered"] == len(sample["names"]) and report["left_out"] == {}
     assert set(report["timings_s"]) >= {"load_images", "matching", "mapping"}
     metrics = evaluate_poses(estimated_poses(reconstruction / "sparse" / "0"), sample["poses"])
     assert metrics["median_position_error"] < 0.02 * sample["scene_extent"]

@@ -74,3 +74,19 @@ def test_reconstruct_reports_why_and_the_cli_says_it(tmp_path, capsys):
 
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert report["registered"] == 0 and report["no_model_reason"]
+
+
+def test_left_out_panoramas_get_their_reason(tmp_path):
+    """Six images: 0-1-2 joined by verified pairs, 3-4 a group of their own, 5 with only a failed pair; with 0 and 1
+    registered, 2 was turned away by the mapper, 3 and 4 lie in another group, 5 has no verified pair."""
+    from edm_sfm.sfm.left_out import MAPPER, NO_PAIR, left_out, summarize_left_out
+
+    step = np.array([1.0, 0.0, 0.0])
+    edges = [(0, 1, "ok", np.eye(3), step), (1, 2, "ok", np.eye(3), step), (3, 4, "ok", np.eye(3), step),
+             (4, 5, "failed", np.eye(3), np.zeros(3))]
+    reasons = left_out(_database(tmp_path / "database.db", 6, edges), ["0.jpg", "1.jpg"])
+    assert set(reasons) == {"2.jpg", "3.jpg", "4.jpg", "5.jpg"}
+    assert reasons["2.jpg"] == MAPPER and reasons["5.jpg"] == NO_PAIR
+    assert reasons["3.jpg"] == reasons["4.jpg"] and "group of 2 panoramas" in reasons["3.jpg"]
+    line = summarize_left_out(reasons)
+    assert line.startswith("2 in groups") and "1 with no verified pair" in line and "1 turned away" in line

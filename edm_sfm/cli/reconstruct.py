@@ -91,6 +91,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
     from ..dense.pipeline import DenseOptions
+    from ..sfm.left_out import summarize_left_out
     from ..sfm.pipeline import ReconstructOptions, reconstruct
 
     for flag, value, strategy in (("--window", args.window, "sequential"), ("--loops", args.loops, "sequential"),
@@ -117,6 +118,8 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
         return 1
     print(f"registered {report['registered']}/{report['images']} panoramas, {report['points3D']} points "
           f"-> {args.out}/sparse/0, {args.out}/points.ply, {args.out}/report.json")  # the result: also with -q
+    if report.get("left_out"):
+        print(f"left out {len(report['left_out'])}: {summarize_left_out(report['left_out'])} (report.json: left_out)")
     if args.dense and report["registered"]:
         run_dense(args.out, args.images, args, DenseOptions())
     return 0 if report["registered"] else 1

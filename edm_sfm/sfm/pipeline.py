@@ -32,6 +32,7 @@ from ..masking import CameraFixedMask, detect_camera_fixed
 from ..matching import load_matcher, retrieval, select_pairs
 from ..matching.pairs import needs_scores
 from ..matching.base import FeatureMatcher, Features, Matcher, Matches
+from .left_out import left_out
 from .metric_scale import parse_scale_from
 from .pair_work import PairResult, match_features, match_pair, verify
 from .resume import OutLock, check_out_dir, matching_settings, reconcile
@@ -462,6 +463,7 @@ def _reconstruct(infos: list[ImageInfo], images: Path, out: Path, options: Recon
         "registered": len(registered),
         "registered_images": registered,
         "points3D": points,
+        "left_out": left_out(out / "database.db", registered),
         "pairs": pair_counts,
         "mask": mask_report,
         "timings_s": {k: round(v, 3) for k, v in timings.items()},
