@@ -79,7 +79,7 @@ def test_a_pool_is_accepted_only_when_a_part_verifies_the_pair_alone():
     assert together.accepted, together.reason  # the pool alone would pass...
     _, verdict = verify_pair(union, weak, 0.3)
     assert not verdict.accepted and verdict.status == "failed"  # ...but neither part stands on its own
-    assert "no part's own matches verify that pose alone" in verdict.reason
+    assert "no part alone verifies the pair" in verdict.reason
     _, verdict = verify_pair(union, _matches_in_a_room([60, 10]), 0.3)
     assert verdict.accepted and verdict.stats["verified_alone_by"] == "aliked"
     _, verdict = verify_pair(union, _matches_in_a_room([10, 60]), 0.3)
@@ -93,27 +93,17 @@ def _joined(*parts: Matches) -> Matches:
                      ("points_a", "points_b", "bearings_a", "bearings_b", "scores", "groups")))
 
 
-def test_a_part_vouches_with_its_inliers_under_the_pooled_pose():
-    """The pool's pose comes from 20 of part 0's matches and 14 of part 1's (too few alone), while part 0 alone
-    prefers its 30 matches of another turn: its 20 under the pooled pose still pass the verifier's tests alone."""
+def test_the_part_that_vouches_must_agree_with_the_pooled_pose():
+    """A part that verifies the pair alone with another motion does not vouch for the pool's: here the pool's
+    pose comes from 20 of part 0's matches and 14 of part 1's (too few alone), while part 0 alone prefers its 30
+    matches of another turn."""
     union = load_matcher("aliked+sift", device="cpu")
-    matches = _joined(_matches_in_a_room([20, 14], seed=1), _matches_in_a_room([30], seed=2, yaw=1.4))
-    part, alone = verify_pair(union.parts[0], matches.select(matches.groups == 0), 0.3)
-    pose, verdict = verify_pair(union, matches, 0.3)
-    assert alone.accepted and rotation_angle_deg(part.rotation, pose.rotation) > 30  # part 0 alone: another turn
-    assert verdict.accepted and verdict.stats["verified_alone_by"] == "aliked", verdict.reason
-    assert verdict.stats["part_gate"] == "pooled pose"
-    assert rotation_angle_deg(pose.rotation, look_rotation(0.6, 0.05, 0.0)) < 1.0
-
-
-def test_no_part_vouches_when_its_own_matches_fit_another_motion():
-    """The pool's pose comes from 12 of part 0's matches and 14 of part 1's, too few under it from either part;
-    part 0 alone verifies another turn with 20: that does not vouch for the pooled pose."""
-    union = load_matcher("aliked+sift", device="cpu")
-    matches = _joined(_matches_in_a_room([12, 14], seed=1), _matches_in_a_room([20], seed=2, yaw=1.4))
+    pooled_motion = _matches_in_a_room([20, 14], seed=1)
+    other_motion = _matches_in_a_room([30], seed=2, yaw=1.4)
+    matches = _joined(pooled_motion, other_motion)
     _, together = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, 0.3, **verify_traits(union))
     part, alone = verify_pair(union.parts[0], matches.select(matches.groups == 0), 0.3)
     assert together.accepted and alone.accepted, (together.reason, alone.reason)  # both pass on their own...
     pose, verdict = verify_pair(union, matches, 0.3)
     assert rotation_angle_deg(part.rotation, pose.rotation) > 30  # ...with different turns
-    assert not verdict.accepted and "verify that pose alone" in verdict.reason
+    assert not verdict.accepted and "with that pose" in verdict.reason

@@ -7,11 +7,8 @@ room joins the model (measured in the README's tour table).
 
 The pool alone could also pass a pair that neither part passes alone, wrongly at times (2 of 30 same-home pairs
 with < 5 % overlap on those tours; their few right-looking matches from each part add up). So a pair is accepted
-only when the pooled matches verify *and* at least one part vouches for the pooled pose on its own matches
-(:meth:`UnionMatcher.verify`): its inliers under that pose pass the verifier's tests by themselves (support, chance
-against its own shuffled matches, spread), or its own matches verify the pair alone with the same motion. The
-pose and inliers are the pooled ones. The first way wins back pairs whose part has the evidence but whose own
-RANSAC lands on another, ill-fixed baseline (on ``bench verify``'s pairs 3 more right poses, none wrong).
+only when the pooled matches verify *and* at least one part's own matches verify the pair alone with the same
+motion (:meth:`UnionMatcher.verify`); the pose and inliers are the pooled ones.
 
 Each part extracts its own features once per image (kept side by side in one
 :class:`~edm_sfm.matching.base.Features` with ``groups``) and matches only its own; the pair's matches are the
@@ -28,7 +25,7 @@ import numpy as np
 from ..errors import InputError
 from ..geometry.poses import motions_agree
 from ..geometry.two_view import RelativePose
-from ..geometry.verify import Verdict, VerifyOptions, verify_matches, verify_pose
+from ..geometry.verify import Verdict, VerifyOptions, verify_matches
 from .base import FeatureMatcher, Features, Matches, verify_pair, verify_traits
 
 
@@ -42,25 +39,6 @@ def _same_motion(a: RelativePose, b: RelativePose) -> bool:
         return False
     return motions_agree(a.rotation, b.rotation, a.translation if a.status == "ok" else None,
                          b.translation if b.status == "ok" else None, AGREE_DEG)
-
-
-def vouches(part: FeatureMatcher, mine: np.ndarray, matches: Matches, pose: RelativePose, max_error_deg: float,
-            min_inliers: int, options: VerifyOptions | None) -> str:
-    """How ``part`` (its matches: the mask ``mine`` of the pooled ``matches``) vouches for the pooled ``pose``:
-    "pooled pose" when its own inliers under that pose pass :func:`~edm_sfm.geometry.verify.verify_pose` on its
-    matches alone (as the part verifies: probabilities, its shuffled null, spread); "own pose" when its matches
-    verify the pair alone with the same motion (:func:`_same_motion`); "" when neither."""
-    own = matches.select(mine)
-    if len(own) < min_inliers:
-        return ""
-    traits = verify_traits(part)
-    held = RelativePose(pose.rotation, pose.translation, pose.inliers[mine], pose.status, dict(pose.info))
-    options = options or VerifyOptions(min_inliers=min_inliers)
-    if verify_pose(held, own.bearings_a, own.bearings_b, max_error_deg, options, traits["dense"],
-                   own.scores if traits["probabilities"] else None).accepted:
-        return "pooled pose"
-    alone, verdict = verify_pair(part, own, max_error_deg, min_inliers, options)
-    return "own pose" if verdict.accepted and _same_motion(alone, pose) else ""
 
 
 def _accepted(cls_or_fn, options: dict) -> dict:
@@ -107,9 +85,10 @@ class UnionMatcher:
 
     def verify(self, matches: Matches, max_error_deg: float, min_inliers: int = 15,
                options: VerifyOptions | None = None) -> tuple[RelativePose, Verdict]:
-        """The pooled matches verified together, and the verdict kept only if some part vouches for the pooled
-        pose (:func:`vouches`); else a failed verdict that says so. ``stats["verified_alone_by"]`` names the part
-        and ``stats["part_gate"]`` how it vouched ("pooled pose" or "own pose")."""
+        """The pooled matches verified together, and the verdict kept only if some part's own matches also
+        verify the pair alone (each as that part verifies on its own) with the same motion (rotation and baseline
+        direction within :data:`AGREE_DEG`: a part must vouch for the pooled pose, not for another one); else a
+        failed verdict that says so."""
         if matches.groups is None:
             raise ValueError("UnionMatcher.verify needs matches from UnionMatcher.match_features (with groups)")
         pose, verdict = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, max_error_deg,
@@ -117,11 +96,14 @@ class UnionMatcher:
         if not verdict.accepted:
             return pose, verdict
         for k, part in enumerate(self.parts):
-            how = vouches(part, matches.groups == k, matches, pose, max_error_deg, min_inliers, options)
-            if how:
-                verdict.stats["verified_alone_by"], verdict.stats["part_gate"] = part.name, how
+            own = matches.select(matches.groups == k)
+            if len(own) < min_inliers:
+                continue
+            alone, own_verdict = verify_pair(part, own, max_error_deg, min_inliers, options)
+            if own_verdict.accepted and _same_motion(alone, pose):
+                verdict.stats["verified_alone_by"] = part.name
                 return pose, verdict
-        reason = (f"failed: {pose.num_inliers} pooled inliers, but no part's own matches verify that pose alone "
+        reason = (f"failed: {pose.num_inliers} pooled inliers, but no part alone verifies the pair with that pose "
                   f"({', '.join(part.name for part in self.parts)})")
         return pose, Verdict(False, "failed", reason, verdict.stats)
 
