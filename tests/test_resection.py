@@ -44,7 +44,7 @@ def _resect_first_image(tmp_path, shuffle: bool = False, keep: int | None = None
 def test_an_image_left_out_is_posed_against_the_points_and_gets_its_pairs_back(tmp_path):
     """Its pose comes back within a few mm / hundredths of a degree and its verified pairs rejoin the graph."""
     counts, left_out, poses, truth, graph, full = _resect_first_image(tmp_path, shuffle=False)
-    assert counts == {"tried": 1, "registered": 1, "from_crossing_baselines": 0}
+    assert counts == {"tried": 1, "registered": 1, "from_crossing_baselines": 0, "from_camera_height": 0}
     R, t = poses[left_out]
     R_true, t_true = truth[left_out]
     assert np.linalg.norm(camera_center(R, t) - camera_center(R_true, t_true)) < 0.005

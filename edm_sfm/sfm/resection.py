@@ -16,13 +16,18 @@ matches share few tracks), only candidates near that rotation count, and a handf
 unknowns are fitted; a symmetric room's mirrored pose, which a wrong pair's matches can support, is then out of
 reach. Without one, every candidate needs the free pose's support. Either way a new pose must agree with at
 least one of the image's verified pairs (rotation and baseline direction), an independent check on the fit.
+
+An image with too few 2D-3D points is placed where the baselines of its pairs with posed images cross
+(:func:`pose_from_directions`), or, with one such pair only (the end of a chain of panoramas), along that pair's
+baseline at the length the camera's height above the floor gives (:func:`pose_from_floor`,
+:mod:`edm_sfm.sfm.floor_scale`).
 """
 
 from __future__ import annotations
 
 import logging
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pycolmap
@@ -30,6 +35,8 @@ import pycolmap
 from edm_sfm import sphere
 from edm_sfm.colmap.database import ErpDatabase
 from edm_sfm.geometry import rotation_angle_deg, triangulate_rays
+from edm_sfm.geometry.triangulation import triangulate_midpoint
+from edm_sfm.sfm.floor_scale import FloorOptions, floor_height, model_camera_height
 from edm_sfm.geometry.poses import camera_center, motions_agree, pose_from_center, relative_motion
 from edm_sfm.sfm.tracks import Poses, Tracks, keypoint_tracks
 from edm_sfm.sfm.view_graph import ViewGraph
@@ -50,6 +57,9 @@ class ResectionOptions:
     # an image with too few 2D-3D points is placed where the baselines of its verified pairs with posed images
     # cross (rotation averaging's rotation), when at least two of them meet at this angle and all agree
     min_crossing_deg: float = 20.0
+    # an image with one such pair only (the end of a chain of panoramas): the baseline's length from the camera's
+    # height above the floor (:mod:`edm_sfm.sfm.floor_scale`); None switches it off
+    floor: FloorOptions | None = field(default_factory=FloorOptions)
 
 
 def _cameras(database_path: str | os.PathLike) -> dict[int, pycolmap.Camera]:
@@ -171,6 +181,42 @@ def pose_from_directions(image: int, full: ViewGraph, poses: Poses, rotation: np
     return pose
 
 
+def pose_from_floor(image: int, full: ViewGraph, poses: Poses, rotation: np.ndarray | None, height: float | None,
+                    options: ResectionOptions) -> tuple[np.ndarray, np.ndarray] | None:
+    """A pose for an image that neither its 2D-3D points nor crossing baselines place: rotation averaging's
+    ``rotation`` and the centre along a verified pair's baseline from a posed image, its length the model's camera
+    ``height`` over the camera's height in the pair's own triangulation at unit baseline
+    (:func:`~edm_sfm.sfm.floor_scale.floor_height` of the pair's matches, in the posed camera's frame). The pair
+    with most matches that gives a height wins; None without a rotation, a height or a pair that agrees."""
+    if rotation is None or not height or options.floor is None:
+        return None
+    for (i, j), edge in sorted(full.edges.items(), key=lambda item: -item[1].num_inliers):
+        if image not in (i, j) or not edge.has_baseline:
+            continue
+        other = j if i == image else i
+        if other not in poses:
+            continue
+        mine, theirs = (0, 1) if i == image else (1, 0)
+        rays_other = sphere.pixel_to_bearing(full.keypoints[other][edge.matches[:, theirs].astype(np.int64)],
+                                             *full.sizes[other])
+        rays_mine = sphere.pixel_to_bearing(full.keypoints[image][edge.matches[:, mine].astype(np.int64)],
+                                            *full.sizes[image])
+        R, t = edge.rotation, edge.translation  # x_j = R x_i + t: made cam_image_from_cam_other
+        if other == j:
+            R, t = R.T, -R.T @ t
+        points, depth_other, depth_mine = triangulate_midpoint(rays_other, rays_mine, R, t)
+        unit_height = floor_height(points[(depth_other > 0) & (depth_mine > 0)], options.floor)
+        if not unit_height:
+            continue
+        centre = camera_center(*poses[other]) + (height / unit_height) * (poses[other][0].T @ camera_center(R, t))
+        pose = pose_from_center(rotation, centre)
+        trial = {**poses, image: pose}
+        pairs = [e for (a, b), e in full.edges.items() if image in (a, b) and a in trial and b in trial]
+        if all(agrees(e, trial, options.max_edge_error_deg) for e in pairs):
+            return pose
+    return None
+
+
 def _candidate_rotations(image: int, full: ViewGraph, poses: Poses) -> list[np.ndarray]:
     """``image``'s rotation as each of its verified pairs with a posed image gives it."""
     others = [j if i == image else i for i, j in full.edges if image in (i, j)]
@@ -233,7 +279,8 @@ def resect_missing(database_path: str | os.PathLike, full: ViewGraph, graph: Vie
     ``rotations``: known rotations (in the model's frame) of some of them. Returns counts."""
     options = options or ResectionOptions()
     rotations = rotations or {}
-    tried, crossed, added = 0, 0, []
+    tried, crossed, floored, added = 0, 0, 0, []
+    height: float | None = None  # the model's camera height, computed when first needed
     cameras = _cameras(database_path)
     track_of = keypoint_tracks(tracks, {i: full.keypoints[i] for i in poses})  # of the images posed before
     for image in sorted(set(full.names) - set(poses) - set(skip)):
@@ -243,9 +290,18 @@ def resect_missing(database_path: str | os.PathLike, full: ViewGraph, graph: Vie
             if pose is not None:
                 log.debug("resection: %s placed where its pairs' baselines cross (%d 2D-3D points)",
                           full.names[image], len(pixels))
+                crossed += 1
+            else:
+                if height is None and options.floor is not None:
+                    height = model_camera_height(tracks, poses, options.floor) or 0.0
+                pose = pose_from_floor(image, full, poses, rotations.get(image), height, options)
+                if pose is not None:
+                    log.debug("resection: %s placed along a pair's baseline scaled by the camera's height",
+                              full.names[image])
+                    floored += 1
+            if pose is not None:
                 poses[image] = pose
                 added.append(image)
-                crossed += 1
             continue
         tried += 1
         pose = pose_from_points(image, pixels, points, cameras[image], _candidate_rotations(image, full, poses),
@@ -264,4 +320,5 @@ def resect_missing(database_path: str | os.PathLike, full: ViewGraph, graph: Vie
     for (i, j), edge in full.edges.items():
         if (i in added or j in added) and i in poses and j in poses and agrees(edge, poses, options.max_edge_error_deg):
             graph.edges[(i, j)] = edge
-    return {"tried": tried, "registered": len(added), "from_crossing_baselines": crossed}
+    return {"tried": tried, "registered": len(added), "from_crossing_baselines": crossed,
+            "from_camera_height": floored}
