@@ -97,6 +97,14 @@ def agrees(edge, poses: Poses, max_error_deg: float) -> bool:
     return motions_agree(edge.rotation, R, edge.translation if edge.has_baseline else None, t, max_error_deg)
 
 
+def _pairs_agreeing(image: int, pose: tuple[np.ndarray, np.ndarray], full: ViewGraph, poses: Poses,
+                    max_error_deg: float) -> list[bool]:
+    """For each verified pair of ``image`` with a posed image: does it agree with ``pose`` for ``image``?"""
+    trial = {**poses, image: pose}
+    return [agrees(edge, trial, max_error_deg) for (i, j), edge in full.edges.items()
+            if image in (i, j) and i in trial and j in trial]
+
+
 def centre_from_rays(bearings: np.ndarray, points: np.ndarray, rotation: np.ndarray, max_error_deg: float,
                      iterations: int = 200, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """The camera centre of an image whose rotation (cam_from_world) is known, from 2D-3D correspondences
@@ -174,9 +182,7 @@ def pose_from_directions(image: int, full: ViewGraph, poses: Poses, rotation: np
     if np.any(np.einsum("ka,ka->k", centre - np.array(origins), directions) <= 0):
         return None
     pose = pose_from_center(rotation, centre)
-    trial = {**poses, image: pose}
-    pairs = [edge for (i, j), edge in full.edges.items() if image in (i, j) and i in trial and j in trial]
-    if not all(agrees(edge, trial, options.max_edge_error_deg) for edge in pairs):
+    if not all(_pairs_agreeing(image, pose, full, poses, options.max_edge_error_deg)):
         return None
     return pose
 
@@ -210,9 +216,7 @@ def pose_from_floor(image: int, full: ViewGraph, poses: Poses, rotation: np.ndar
             continue
         centre = camera_center(*poses[other]) + (height / unit_height) * (poses[other][0].T @ camera_center(R, t))
         pose = pose_from_center(rotation, centre)
-        trial = {**poses, image: pose}
-        pairs = [e for (a, b), e in full.edges.items() if image in (a, b) and a in trial and b in trial]
-        if all(agrees(e, trial, options.max_edge_error_deg) for e in pairs):
+        if all(_pairs_agreeing(image, pose, full, poses, options.max_edge_error_deg)):
             return pose
     return None
 
@@ -309,9 +313,7 @@ def resect_missing(database_path: str | os.PathLike, full: ViewGraph, graph: Vie
         if pose is None:
             log.debug("resection: %s not posed: no candidate fits its %d 2D-3D points", full.names[image], len(pixels))
             continue
-        trial = {**poses, image: pose}
-        if not any(agrees(edge, trial, options.max_edge_error_deg) for (i, j), edge in full.edges.items()
-                   if image in (i, j) and i in trial and j in trial):
+        if not any(_pairs_agreeing(image, pose, full, poses, options.max_edge_error_deg)):
             log.debug("resection: %s not posed: its pose contradicts all its verified pairs", full.names[image])
             continue  # the 2D-3D fit contradicts every verified pair it came from: a wrong pose
         log.debug("resection: %s posed from %d 2D-3D points", full.names[image], len(pixels))
