@@ -3,11 +3,16 @@
 A panorama joined to the model by a single verified pair whose matches land where the model has no points (the
 end of a chain of panoramas, a small room seen through one doorway) has a rotation and a baseline direction but
 no baseline length: the two-view pose is known only up to scale. A 360° camera on a tripod stays at about the
-same height above the floor through a capture (tripod captures: +-5 cm in 1.5 m), and the floor is in every
-panorama's lower half. So the pair's floor matches, triangulated at unit baseline, give the camera's height in
+same height above the floor through a capture (the data engine draws it within +-5 cm a view), and the floor is
+in every panorama's lower half. So the pair's floor matches, triangulated at unit baseline, give the camera's height in
 baseline units, the model's floor points give it in the model's units, and their ratio is the baseline's
 length. Cameras are taken as roughly upright (their y axis, which points down, within ``max_tilt_deg`` of the
 floor's normal), as tripod captures and levelled panoramas are.
+
+Furniture can pass for the floor: on the six Replica 360 depth maps (real scanned rooms, 400 random depth points
+a trial, 20 trials each) the fit found the dominant lowest surface within 4 mm in four, abstained in office_0,
+and in room_1 abstained 19 times but once took a surface at 0.67 m for the floor at 1.39 m, with 57 of its 131
+points seen below lying under that plane. The rendered empty homes this was measured on have no furniture.
 """
 
 from __future__ import annotations

@@ -17,11 +17,6 @@ NO_PAIR = "no verified pair with any other panorama"
 MAPPER = "verified pairs with the model's panoramas, but the mapper did not pose it (its pairs disagree with the model)"
 
 
-def other_group(size: int) -> str:
-    return (f"in a group of {size} panoramas that no verified pair joins to the model's"
-            if size > 1 else NO_PAIR)
-
-
 def left_out(database_path: str | os.PathLike, registered: Iterable[str], min_inliers: int = 15) -> dict[str, str]:
     """{name: reason} for every image of the database that is not in ``registered`` (names): it has no verified
     pair (at least ``min_inliers`` inliers, as the mappers read them), or it lies in a group of the verified
@@ -42,7 +37,7 @@ def left_out(database_path: str | os.PathLike, registered: Iterable[str], min_in
         elif any(graph.names[other] in registered for other in group):
             reasons[name] = MAPPER
         else:
-            reasons[name] = other_group(len(group))
+            reasons[name] = f"in a group of {len(group)} panoramas that no verified pair joins to the model's"
     return reasons
 
 

@@ -463,7 +463,7 @@ def _reconstruct(infos: list[ImageInfo], images: Path, out: Path, options: Recon
         "registered": len(registered),
         "registered_images": registered,
         "points3D": points,
-        "left_out": left_out(out / "database.db", registered),
+        "left_out": left_out(out / "database.db", registered) if len(registered) < len(infos) else {},
         "pairs": pair_counts,
         "mask": mask_report,
         "timings_s": {k: round(v, 3) for k, v in timings.items()},

@@ -25,6 +25,7 @@ baseline at the length the camera's height above the floor gives (:func:`pose_fr
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 from dataclasses import dataclass, field
@@ -35,9 +36,9 @@ import pycolmap
 from edm_sfm import sphere
 from edm_sfm.colmap.database import ErpDatabase
 from edm_sfm.geometry import rotation_angle_deg, triangulate_rays
+from edm_sfm.geometry.poses import camera_center, motions_agree, pose_from_center, relative_motion
 from edm_sfm.geometry.triangulation import triangulate_midpoint
 from edm_sfm.sfm.floor_scale import FloorOptions, floor_height, model_camera_height
-from edm_sfm.geometry.poses import camera_center, motions_agree, pose_from_center, relative_motion
 from edm_sfm.sfm.tracks import Poses, Tracks, keypoint_tracks
 from edm_sfm.sfm.view_graph import ViewGraph
 
@@ -284,7 +285,8 @@ def resect_missing(database_path: str | os.PathLike, full: ViewGraph, graph: Vie
     options = options or ResectionOptions()
     rotations = rotations or {}
     tried, crossed, floored, added = 0, 0, 0, []
-    height: float | None = None  # the model's camera height, computed when first needed
+    # the model's camera height, from the images posed before this round, only if some image needs it
+    model_height = functools.cache(lambda: model_camera_height(tracks, poses, options.floor) if options.floor else None)
     cameras = _cameras(database_path)
     track_of = keypoint_tracks(tracks, {i: full.keypoints[i] for i in poses})  # of the images posed before
     for image in sorted(set(full.names) - set(poses) - set(skip)):
@@ -296,9 +298,7 @@ def resect_missing(database_path: str | os.PathLike, full: ViewGraph, graph: Vie
                           full.names[image], len(pixels))
                 crossed += 1
             else:
-                if height is None and options.floor is not None:
-                    height = model_camera_height(tracks, poses, options.floor) or 0.0
-                pose = pose_from_floor(image, full, poses, rotations.get(image), height, options)
+                pose = pose_from_floor(image, full, poses, rotations.get(image), model_height(), options)
                 if pose is not None:
                     log.debug("resection: %s placed along a pair's baseline scaled by the camera's height",
                               full.names[image])
