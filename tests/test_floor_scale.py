@@ -28,6 +28,21 @@ def test_floor_height_of_a_tilted_camera_among_wall_points():
     assert floor_height(seen[seen[:, 1] < 0], FloorOptions()) is None  # only what is above the camera: no floor
 
 
+def test_a_table_top_is_not_taken_for_the_floor():
+    """The floor is the lowest surface: a table top holding more of the points seen below than the floor is no
+    candidate (the fit abstains); with the floor in the majority, the floor."""
+    rng = np.random.default_rng(2)
+
+    def slab(n: int, depth: float, half: float) -> np.ndarray:
+        return np.column_stack([rng.uniform(-half, half, n), np.full(n, depth), rng.uniform(-half, half, n)])
+
+    table = slab(160, 0.75, 0.9)  # a table top 0.7 m under the camera, right below it
+    assert floor_height(np.concatenate([table, slab(140, HEIGHT, 3.0)]), FloorOptions()) is None
+    assert abs(floor_height(np.concatenate([slab(100, 0.75, 0.9), slab(200, HEIGHT, 3.0)]), FloorOptions())
+               - HEIGHT) < 0.01
+    assert abs(floor_height(table, FloorOptions()) - 0.75) < 0.01  # nothing below it: it is the lowest surface
+
+
 def test_a_chain_end_is_placed_from_one_pair_and_the_camera_height():
     """Image 1 is joined to the model only by its pair with image 0 (posed), whose matches share no track: its
     centre lies along the pair's baseline from image 0, at the length the camera's height gives."""

@@ -9,10 +9,11 @@ baseline units, the model's floor points give it in the model's units, and their
 length. Cameras are taken as roughly upright (their y axis, which points down, within ``max_tilt_deg`` of the
 floor's normal), as tripod captures and levelled panoramas are.
 
-Furniture can pass for the floor: on the six Replica 360 depth maps (real scanned rooms, 400 random depth points
-a trial, 20 trials each) the fit found the dominant lowest surface within 4 mm in four, abstained in office_0,
-and in room_1 abstained 19 times but once took a surface at 0.67 m for the floor at 1.39 m, with 57 of its 131
-points seen below lying under that plane. The rendered empty homes this was measured on have no furniture.
+Furniture can pass for the floor, so a plane with many of the points seen below lying under it is no candidate
+(the floor is the lowest surface). On the six Replica 360 depth maps (real scanned rooms, 400 random depth points a
+trial, 20 trials each) the fit finds the dominant lowest surface within 4 mm in four and abstains in office_0 and
+room_1; without that rule it once took a surface at 0.67 m for room_1's floor (57 of its 131 points seen below lay
+under that plane). The rendered empty homes it was measured on have no furniture.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ class FloorOptions:
     max_tilt_deg: float = 15.0  # the fitted floor's normal within this angle of the camera's down axis
     tolerance: float = 0.03  # a floor point lies within this fraction of the height from the plane
     min_points: int = 8  # floor points on the plane, at least (and half of those seen below)
+    max_under: float = 0.15  # a plane with more than this fraction of the points seen below under it is not the floor
     iterations: int = 200  # RANSAC samples of three points
     seed: int = 0
 
@@ -38,7 +40,9 @@ class FloorOptions:
 def floor_height(points: np.ndarray, options: FloorOptions) -> float | None:
     """The distance from the camera (the origin) to the floor plane fitted to ``points`` (N, 3) in its frame
     (y down): a 3-point RANSAC among the points seen within ``max_nadir_deg`` of down, a plane whose normal is
-    within ``max_tilt_deg`` of the y axis, refitted on its inliers. None with too few points on it."""
+    within ``max_tilt_deg`` of the y axis, refitted on its inliers. The floor is the lowest surface, so a plane
+    with more than ``max_under`` of those points beyond it (a table top, a bed) is no candidate. None with too
+    few points on it."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     points = points[np.isfinite(points).all(axis=1)]
     norms = np.linalg.norm(points, axis=1)
@@ -54,9 +58,10 @@ def floor_height(points: np.ndarray, options: FloorOptions) -> float | None:
         length = np.linalg.norm(normal)
         if length == 0 or abs(normal[1]) / length < math.cos(math.radians(options.max_tilt_deg)):
             continue
-        normal /= length
-        inliers = np.abs((below - a) @ normal) <= options.tolerance * rough
-        if inliers.sum() > best.sum():
+        normal *= math.copysign(1.0 / length, normal[1])  # pointing down, away from the camera
+        offset = (below - a) @ normal
+        inliers = np.abs(offset) <= options.tolerance * rough
+        if inliers.sum() > best.sum() and (offset > options.tolerance * rough).mean() <= options.max_under:
             best = inliers
     if best.sum() < max(options.min_points, 0.5 * len(below)):
         return None
