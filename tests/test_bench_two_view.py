@@ -48,3 +48,16 @@ def test_run_two_view_on_the_sample_and_the_command(sample, capsys):
     assert args.func(args) == 0
     printed = json.loads(capsys.readouterr().out)
     assert printed["pairs"] == 1 and "auc@10" in printed["matchers"]["sift"]
+
+
+def test_the_upright_solver_beside_the_five_point_one_on_the_same_matches(sample, capsys):
+    """``--solver five-point upright``: each pair matched once, one row per solver; the sample's panoramas have
+    vertical edges (walls, frames, furniture), so each gets a gravity and the upright solver poses them."""
+    args = build_parser().parse_args(["bench", "two-view", str(sample["out_dir"]), "--max-pairs", "3", "--json",
+                                      "--solver", "five-point", "upright"])
+    assert args.func(args) == 0
+    printed = json.loads(capsys.readouterr().out)["matchers"]
+    assert set(printed) == {"sift/five-point", "sift/upright"}
+    upright = printed["sift/upright"]
+    assert upright["five_point_fallbacks"] == 0 and upright["mean_matches"] == printed["sift/five-point"]["mean_matches"]
+    assert upright["median_error_deg"] < 2.0

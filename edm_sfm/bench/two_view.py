@@ -134,12 +134,29 @@ def _features_once(matcher: object):
     return match
 
 
+def _solve(solver: str, matches, max_error_deg: float, gravity: tuple) -> object:
+    """The relative pose of one pair's matches by ``solver``: "upright" where both panoramas have a gravity
+    (:func:`~edm_sfm.geometry.upright.upright_relative_pose`), else the 5-point solver; or as ``relative_pose``."""
+    if solver == "upright":
+        if gravity[0] is not None and gravity[1] is not None:
+            from ..geometry.upright import upright_relative_pose
+
+            return upright_relative_pose(matches.bearings_a, matches.bearings_b, gravity[0].down, gravity[1].down,
+                                         max_error_deg)
+        solver = "five-point"
+    return relative_pose(matches.bearings_a, matches.bearings_b, max_error_deg=max_error_deg, solver=solver)
+
+
 def run_two_view(dataset: str | Path, matchers: dict[str, object], window: int = 2, min_overlap: float = 0.3,
                  max_pairs: int | None = None, max_error_deg: float = 0.5, progress: bool = False,
-                 mask_nadir_deg: float = 0.0, solver: str = "five-point") -> dict:
+                 mask_nadir_deg: float = 0.0, solver: str | Sequence[str] = "five-point") -> dict:
     """AUC@5/10/20, median error and seconds per pair of every matcher (name -> object with ``match``).
 
-    ``mask_nadir_deg`` drops the matches within that angle of the nadir in either panorama (a tripod)."""
+    ``mask_nadir_deg`` drops the matches within that angle of the nadir in either panorama (a tripod).
+    ``solver``: one or several of :data:`~edm_sfm.geometry.SOLVERS` and "upright" (each panorama's gravity from
+    its vertical lines, :mod:`edm_sfm.geometry.gravity`, and the 3-DoF upright solver; the 5-point one for a pair
+    where a gravity is not found, counted in ``five_point_fallbacks``); each pair is matched once for all of them,
+    and with several the results are named ``MATCHER/SOLVER``."""
     from tqdm import tqdm
 
     from ..images import read_rgb
@@ -153,30 +170,44 @@ def run_two_view(dataset: str | Path, matchers: dict[str, object], window: int =
     images: dict[Path, np.ndarray] = {}
     results = {"dataset": str(dataset), "pairs": len(pairs), "matchers": {}}
     min_y = math.cos(math.radians(mask_nadir_deg)) if mask_nadir_deg > 0 else 2.0  # bearing y points down
+    solvers = [solver] if isinstance(solver, str) else list(solver)
+    gravities: dict[Path, object] = {}
+    if "upright" in solvers:
+        from ..geometry.gravity import estimate_gravity
     for name, matcher in matchers.items():
-        errors, seconds, counts = [], [], []
+        errors = {s: [] for s in solvers}
+        seconds = {s: [] for s in solvers}
+        counts, fallbacks = [], 0
         match = _features_once(matcher)
         for scene, a, b in tqdm(pairs, desc=f"two-view ({name})", disable=not progress, unit="pair"):
             path_a, path_b = scene / "images" / a, scene / "images" / b
             for path in (path_a, path_b):
                 if path not in images:
                     images[path] = read_rgb(path)
+                if "upright" in solvers and path not in gravities:
+                    gravities[path] = estimate_gravity(images[path])
             started = time.perf_counter()
             matches = match(path_a, images[path_a], path_b, images[path_b])
             matches = matches.select((matches.bearings_a[:, 1] < min_y) & (matches.bearings_b[:, 1] < min_y))
-            estimate = relative_pose(matches.bearings_a, matches.bearings_b, max_error_deg=max_error_deg, solver=solver)
-            seconds.append(time.perf_counter() - started)
+            matched_s = time.perf_counter() - started
             counts.append(len(matches))
             rotation_gt, translation_gt = relative_gt(poses[scene][a], poses[scene][b])
-            if estimate.status == "failed":
-                errors.append(FAILURE_DEG)
-            else:
-                errors.append(pose_error_deg(estimate.rotation, estimate.translation, rotation_gt, translation_gt))
-        aucs = pose_auc(errors)
-        results["matchers"][name] = {
-            **{f"auc@{int(t)}": auc for t, auc in zip(THRESHOLDS, aucs)},
-            "median_error_deg": float(np.median(errors)), "seconds_per_pair": float(np.mean(seconds)),
-            "mean_matches": float(np.mean(counts)), "errors_deg": [float(e) for e in errors]}
+            gravity = (gravities.get(path_a), gravities.get(path_b))
+            fallbacks += "upright" in solvers and (gravity[0] is None or gravity[1] is None)
+            for s in solvers:
+                started = time.perf_counter()
+                estimate = _solve(s, matches, max_error_deg, gravity)
+                seconds[s].append(matched_s + time.perf_counter() - started)
+                errors[s].append(FAILURE_DEG if estimate.status == "failed" else
+                                 pose_error_deg(estimate.rotation, estimate.translation, rotation_gt, translation_gt))
+        for s in solvers:
+            aucs = pose_auc(errors[s])
+            row = {**{f"auc@{int(t)}": auc for t, auc in zip(THRESHOLDS, aucs)},
+                   "median_error_deg": float(np.median(errors[s])), "seconds_per_pair": float(np.mean(seconds[s])),
+                   "mean_matches": float(np.mean(counts)), "errors_deg": [float(e) for e in errors[s]]}
+            if s == "upright":
+                row["five_point_fallbacks"] = int(fallbacks)
+            results["matchers"][name if len(solvers) == 1 else f"{name}/{s}"] = row
     return results
 
 

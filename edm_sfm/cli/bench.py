@@ -53,8 +53,10 @@ def _add_two_view(benches: argparse._SubParsersAction) -> None:
     p.add_argument("--min-overlap", type=float, default=0.3, help="minimum GT overlap of a pair (default 0.3)")
     p.add_argument("--max-pairs", type=int, default=None)
     p.add_argument("--max-error", type=float, default=0.5, metavar="DEG", help="RANSAC inlier threshold (default 0.5°)")
-    p.add_argument("--solver", choices=SOLVERS, default="five-point",
-                   help="essential-matrix RANSAC: pycolmap's 5-point or the 8-point one (default %(default)s)")
+    p.add_argument("--solver", choices=(*SOLVERS, "upright"), nargs="+", default=["five-point"],
+                   help="two-view solver(s), each pair matched once for all: pycolmap's 5-point or the 8-point "
+                        "essential-matrix RANSAC, or upright (each panorama's gravity from its vertical lines, then "
+                        "a yaw and a baseline; 5-point where no gravity is found) (default five-point)")
     p.add_argument("--mask-nadir", type=float, default=0.0, metavar="DEG",
                    help="drop matches within DEG of the nadir in either panorama (a tripod) (default: 0, none)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
