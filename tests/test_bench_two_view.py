@@ -59,5 +59,6 @@ def test_the_upright_solver_beside_the_five_point_one_on_the_same_matches(sample
     printed = json.loads(capsys.readouterr().out)["matchers"]
     assert set(printed) == {"sift/five-point", "sift/upright"}
     upright = printed["sift/upright"]
-    assert upright["five_point_fallbacks"] == 0 and upright["mean_matches"] == printed["sift/five-point"]["mean_matches"]
+    assert upright["five_point_fallbacks"] == 0
+    assert upright["mean_matches"] == printed["sift/five-point"]["mean_matches"]
     assert upright["median_error_deg"] < 2.0

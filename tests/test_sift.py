@@ -67,6 +67,26 @@ def test_features_of_other_options_are_not_reused(four, tmp_path):
     assert other.extracted == 1 and len(list(tmp_path.glob("*/*.npz"))) == 2
 
 
+def test_features_carry_the_panorama_s_gravity_and_an_older_cache_gets_it(four, tmp_path):
+    """The pipeline's features hold the panorama's gravity (for the upright pose); a cache written before they
+    did is given it when read, without extracting the features again."""
+    from edm_sfm.matching.base import Features
+    from edm_sfm.sfm.pipeline import FeatureStore, _ImageCache
+
+    info = scan_folder(four)[0]
+    store = FeatureStore(SiftMatcher(), tmp_path, _ImageCache(None), {})
+    gravity = store.get(info).gravity
+    assert gravity is not None and np.all(np.isfinite(gravity)) and gravity[1] > 0.99  # the sample walks upright
+    path = next(tmp_path.glob("*/*.npz"))
+    old = Features.load(path)
+    assert np.allclose(old.gravity, gravity)
+    old.gravity = None
+    old.save(path)
+    again = FeatureStore(SiftMatcher(), tmp_path, _ImageCache(None), {})
+    assert np.allclose(again.get(info).gravity, gravity) and again.extracted == 0
+    assert Features.load(path).gravity is not None
+
+
 def test_cached_features_follow_the_image_the_mask_and_the_matching_width(four, tmp_path):
     """A re-run never serves stale features: a changed image file is extracted again, a matching width of its own
     has its own cache, and a mask (added or lifted) applies to the cached features without re-extraction."""

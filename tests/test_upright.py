@@ -66,3 +66,32 @@ def test_random_matches_give_no_upright_pose():
     rng = np.random.default_rng(2)
     a, b = unit(rng.normal(size=(40, 3))), unit(rng.normal(size=(40, 3)))
     assert upright_relative_pose(a, b, np.array([0, 1.0, 0]), np.array([0, 1.0, 0]), 0.2).status == "failed"
+
+
+def test_a_pair_with_few_right_matches_verifies_with_both_gravities_and_not_without():
+    """30 right matches among 400 (a weak pair): the free 5-point RANSAC does not find them (a 5-sample of
+    inliers is too rare), so the pair fails; given both panoramas' gravity the upright pose (3-samples) is found,
+    verified on the same bars with its own chance level, and right. Shuffled matches fail either way."""
+    from edm_sfm.geometry.verify import verify_matches
+
+    rng = np.random.default_rng(1)
+    world_from_a = look_rotation(0.3, math.radians(3.0), math.radians(-2.0))
+    world_from_b = look_rotation(-0.9, math.radians(-1.5), math.radians(3.5))
+    centre_b = np.array([1.5, 0.0, 0.5])
+    points = rng.uniform([-3, -1.2, -2.5], [3, 1.4, 2.5], (30, 3))  # on the walls, floor and ceiling of a room
+    face = rng.integers(0, 3, 30)
+    points[np.arange(30), face] = np.sign(points[np.arange(30), face]) * np.array([3, 1.4, 2.5])[face]
+    a, b = unit(points @ world_from_a), unit((points - centre_b) @ world_from_b)
+    noise = math.radians(0.03)
+    a, b = unit(a + rng.normal(0, noise, a.shape)), unit(b + rng.normal(0, noise, b.shape))
+    a = np.concatenate([a, unit(rng.normal(size=(400, 3)))])
+    b = np.concatenate([b, unit(rng.normal(size=(400, 3)))])
+    down = np.array([0.0, 1.0, 0.0])
+    gravity = (world_from_a.T @ down, world_from_b.T @ down)
+    assert not verify_matches(a, b, None, 0.2)[1].accepted
+    pose, verdict = verify_matches(a, b, None, 0.2, gravity=gravity)
+    assert verdict.accepted and verdict.stats["solver"] == "upright", verdict.reason
+    assert rotation_angle_deg(pose.rotation, world_from_b.T @ world_from_a) < 0.3
+    assert direction_angle_deg(pose.translation, world_from_b.T @ -centre_b) < 1.0
+    shuffled = b[rng.permutation(len(b))]
+    assert not verify_matches(a, shuffled, None, 0.2, gravity=gravity)[1].accepted

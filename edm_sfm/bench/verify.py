@@ -172,6 +172,23 @@ def cached_matches(pair: Pair, matcher_name: str, matcher, work: Path) -> tuple[
     return m, rgb_a.shape[1]
 
 
+def cached_gravity(pair: Pair, matcher_name: str, work: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Both panoramas' gravity as the pipeline finds it (:func:`~edm_sfm.sfm.pair_work.gravity_vector`, NaN where
+    there is none), at the matching size, computed once and then read from ``work``."""
+    path = work / "gravity" / matcher_name / pair.set / f"{pair.key}.npz"
+    if path.is_file():
+        with np.load(path) as data:
+            return data["a"], data["b"]
+    from ..sfm.pair_work import gravity_vector
+
+    rgb_a, rgb_b = _read(pair, matcher_name.partition(":")[0])
+    a, b = gravity_vector(rgb_a), gravity_vector(rgb_b)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, a=a, b=b)
+    return a, b
+
+
 def render_default_scenes(work: Path) -> list[Path]:
     """Four small test-split scenes (6 views, 512x256), rendered once into ``work/scenes``."""
     from ..data.generate import SynthConfig, scene_dirs, synthesize
@@ -199,7 +216,8 @@ def run(pairs: list[Pair], matchers: list[str], work: Path, options: VerifyOptio
                 continue
             matches, width = cached_matches(pair, name, matcher, work)
             max_error_deg = max_error_px * 360.0 / float(width)
-            pose, verdict = verify_pair(matcher, matches, max_error_deg, options.min_inliers, options)
+            gravity = cached_gravity(pair, name, work) if options.upright else None
+            pose, verdict = verify_pair(matcher, matches, max_error_deg, options.min_inliers, options, gravity)
             row = {"matcher": name, "set": pair.set, "pair": pair.key, "accepted": verdict.accepted,
                    "status": verdict.status, "reason": verdict.reason, **verdict.stats}
             truth = _true_pose(pair)

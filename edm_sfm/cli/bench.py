@@ -301,6 +301,8 @@ def _add_verify(benches: argparse._SubParsersAction) -> None:
                    "scenes (default %(default)s)")
     p.add_argument("--sets", default=None, help="comma-separated subset of the sets")
     p.add_argument("--cached-only", action="store_true", help="only the pairs already matched into WORK (re-score)")
+    p.add_argument("--no-upright", action="store_true",
+                   help="verify the free pose only, without the panoramas' gravity and the upright pose")
     p.add_argument("--json", action="store_true", help="print one JSON document (rows and summary)")
     p.set_defaults(func=_cmd_verify)
 
@@ -328,7 +330,8 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         wanted = set(args.sets.split(","))
         pairs = [p for p in pairs if p.set in wanted]
     matchers = _matchers(args.matchers)
-    rows = run(pairs, matchers, args.work, VerifyOptions(),
+    options = VerifyOptions(upright=not args.no_upright)
+    rows = run(pairs, matchers, args.work, options,
                progress=not args.json and not args.quiet, cached_only=args.cached_only)
     summary = summarize(rows)
     if args.json:

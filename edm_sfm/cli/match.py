@@ -32,7 +32,8 @@ def _cmd_match(args: argparse.Namespace) -> int:
 
     from ..images import read_rgb
     from ..matching import load_matcher
-    from ..matching.base import verify_pair
+    from ..matching.base import FeatureMatcher, verify_pair
+    from ..sfm.pair_work import gravity_vector
     from ..viz import draw_matches, write_rgb
 
     if args.out.suffix.lower() not in (".png", ".jpg", ".jpeg"):
@@ -44,7 +45,9 @@ def _cmd_match(args: argparse.Namespace) -> int:
     rgb_a, rgb_b = read_rgb(args.a, args.max_size), read_rgb(args.b, args.max_size)
     matcher = load_matcher(args.matcher, **matcher_options(args, args.matcher))
     matches = matcher.match(rgb_a, rgb_b)
-    pose, verdict = verify_pair(matcher, matches, 2.0 * 360.0 / rgb_a.shape[1])
+    # as reconstruct verifies a feature matcher's pairs: with both panoramas' gravity (the upright pose)
+    gravity = (gravity_vector(rgb_a), gravity_vector(rgb_b)) if isinstance(matcher, FeatureMatcher) else None
+    pose, verdict = verify_pair(matcher, matches, 2.0 * 360.0 / rgb_a.shape[1], gravity=gravity)
     inliers = pose.inliers if verdict.accepted else np.zeros(len(matches), bool)
     write_rgb(args.out, draw_matches(rgb_a, rgb_b, matches, inliers))
     if not args.quiet:

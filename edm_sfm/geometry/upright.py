@@ -21,7 +21,7 @@ import math
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from edm_sfm.geometry.two_view import RelativePose, _failed, _final_inliers, epipolar_sin2
+from edm_sfm.geometry.two_view import RelativePose, _failed, _final_inliers, _parallax, epipolar_sin2
 from edm_sfm.geometry.ransac import iterations_needed
 from edm_sfm.geometry.so3 import skew
 from edm_sfm.sphere import rotation_about_y, unit, unit_masked
@@ -125,4 +125,7 @@ def upright_relative_pose(bearings_a: np.ndarray, bearings_b: np.ndarray, down_a
     inliers[valid[best_mask]] = True
     if inliers.sum() < min_inliers:
         return _failed(n_all, reason="too few inliers", solver="upright")
+    if best_mask.any() and math.degrees(float(np.median(_parallax(R, a[best_mask], b[best_mask])))) < max_error_deg:
+        # a pure rotation fits any baseline: no upright pose to give (relative_pose's rotation-only model is it)
+        return _failed(n_all, reason="too little parallax", solver="upright")
     return RelativePose(rotation, translation, inliers, "ok", {"solver": "upright", "yaw_deg": math.degrees(theta)})

@@ -50,6 +50,7 @@ from ..sphere import unit_masked
 from .ransac import ransac
 from .two_view import (RelativePose, eight_point, epipolar_sin2, five_point_ransac, kabsch, relative_pose,
                        rotation_sin2)
+from .upright import upright_relative_pose
 
 
 @dataclass
@@ -78,6 +79,12 @@ class VerifyOptions:
     # pairs accepted with it, 1 with the 8-point solver)
     sparse_solver: str = "five-point"
     dense_solver: str = "eight-point"
+    # with both panoramas' gravity (edm_sfm.geometry.gravity) a sparse pair whose free pose fails gets its upright
+    # pose (a yaw and a baseline, edm_sfm.geometry.upright) verified instead, on the same bars with the upright
+    # solver's own chance level; the free pose stays where it passes (on the 1024 empty homes the upright one alone
+    # lost 2.6 AUC@5 to the gravity's own error), and a lower coverage bar let a wrong pair of two rooms that look
+    # alike through (24 inliers on 6 % of the sphere, 3.4x chance, its baseline 82° off)
+    upright: bool = True
 
 
 @dataclass
@@ -105,12 +112,13 @@ def sphere_coverage(bearings: np.ndarray, bands: int = 6) -> float:
 
 def chance_inliers(bearings_a: np.ndarray, bearings_b: np.ndarray, max_error_deg: float, rotation_only: bool,
                    trials: int = 3, iterations: int = 1000, seed: int = 0, solver: str = "five-point",
-                   stop_at: int | None = None) -> int:
+                   stop_at: int | None = None, gravity: tuple | None = None) -> int:
     """The most inliers the solver's RANSAC (rotation-only, or the essential model's ``solver``, as in
     :func:`relative_pose`) finds on ``trials`` shufflings of B's bearings against A's: what the threshold gives by
     chance. The stronger the solver, the more it finds by chance too (the 5-point one about twice the 8-point's
     on a hundred matches), so the null must use the solver the pose came from. ``stop_at``: return as soon as
-    a shuffling reaches this many (the verdict is known: the maximum only grows)."""
+    a shuffling reaches this many (the verdict is known: the maximum only grows). ``solver="upright"`` needs
+    ``gravity``, both panoramas' (the upright solver's own null)."""
     ba, va = unit_masked(np.asarray(bearings_a, dtype=np.float64).reshape(-1, 3))
     bb, vb = unit_masked(np.asarray(bearings_b, dtype=np.float64).reshape(-1, 3))
     ba, bb = ba[va & vb], bb[va & vb]
@@ -125,6 +133,9 @@ def chance_inliers(bearings_a: np.ndarray, bearings_b: np.ndarray, max_error_deg
         shuffled = bb[rng.permutation(len(bb))]
         if rotation_only:
             _, mask, _ = ransac(kabsch, rotation_sin2, ba, shuffled, 2, thr2, 0.9999, iterations, rng)
+        elif solver == "upright":
+            mask = upright_relative_pose(ba, shuffled, gravity[0], gravity[1], max_error_deg, 0, iterations,
+                                         seed + trial).inliers
         elif solver == "five-point":
             _, _, mask = five_point_ransac(ba, shuffled, thr, thr2, 0.9999, iterations, seed + trial)
         else:
@@ -190,6 +201,9 @@ def verify_pose(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarr
     ba, bb = np.asarray(bearings_a)[pose.inliers], np.asarray(bearings_b)[pose.inliers]
     coverage = min(sphere_coverage(ba, options.grid_bands), sphere_coverage(bb, options.grid_bands))
     stats["coverage"] = round(coverage, 4)
+    upright = pose.info.get("solver") == "upright"
+    if upright:
+        stats["solver"] = "upright"
     if not dense:
         if coverage < options.min_coverage:  # a sparse matcher's bar does not depend on chance
             return Verdict(False, "failed", f"failed: inliers cover {100 * coverage:.0f} % of the sphere", stats)
@@ -203,7 +217,7 @@ def verify_pose(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarr
     # the null stops at the first shuffling that already fails the pose: the same verdict, sooner
     chance = chance_inliers(bearings_a, bearings_b, max_error_deg, pose.status == "pure_rotation", options.null_trials,
                             options.null_iterations, options.seed, pose.info.get("solver", "eight-point"),
-                            stop_at=rejecting_chance(k, options, dense))
+                            stop_at=rejecting_chance(k, options, dense), gravity=pose.info.get("gravity"))
     stats["chance_inliers"] = chance
     stats["lift"] = round(k / max(chance, 1), 2)
     lift = required_lift(chance, options, dense)
@@ -216,17 +230,35 @@ def verify_pose(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarr
                    f"chance), covering {100 * coverage:.0f} % of the sphere", stats)
 
 
+def usable_gravity(gravity: tuple | None) -> bool:
+    """Both panoramas of a pair have a gravity (a finite 3-vector each; NaN marks one that was looked for and not
+    found)."""
+    return gravity is not None and all(g is not None and np.all(np.isfinite(g)) for g in gravity)
+
+
 def verify_matches(bearings_a: np.ndarray, bearings_b: np.ndarray, scores: np.ndarray | None, max_error_deg: float,
                    min_inliers: int = 15, options: VerifyOptions | None = None,
-                   dense: bool = False, probabilities: bool = False) -> tuple[RelativePose, Verdict]:
+                   dense: bool = False, probabilities: bool = False,
+                   gravity: tuple | None = None) -> tuple[RelativePose, Verdict]:
     """:func:`relative_pose`, then :func:`verify_pose` on it (``dense`` and ``probabilities``: what the matcher's
     matches are, ``edm_sfm.matching.base.verify_traits(matcher)``). ``scores`` (the matcher's) are summarised in
-    the statistics, and with ``probabilities`` they are match probabilities that the support test weighs."""
+    the statistics, and with ``probabilities`` they are match probabilities that the support test weighs.
+    ``gravity``: both panoramas' gravity in their camera frames, if known: a sparse pair whose free pose fails is
+    then verified on its upright pose (``VerifyOptions.upright``)."""
     options = options or VerifyOptions(min_inliers=min_inliers)
     pose = relative_pose(bearings_a, bearings_b, max_error_deg=max_error_deg, min_inliers=options.min_inliers,
                          solver=options.dense_solver if dense else options.sparse_solver)
     weights = scores if probabilities and scores is not None and len(scores) == len(bearings_a) else None
     verdict = verify_pose(pose, bearings_a, bearings_b, max_error_deg, options, dense, weights)
+    if (not verdict.accepted and not dense and pose.status != "pure_rotation" and options.upright
+            and usable_gravity(gravity)):
+        upright = upright_relative_pose(bearings_a, bearings_b, gravity[0], gravity[1], max_error_deg,
+                                        options.min_inliers)
+        if upright.status == "ok":
+            upright.info["gravity"] = gravity
+            upright_verdict = verify_pose(upright, bearings_a, bearings_b, max_error_deg, options, dense, weights)
+            if upright_verdict.accepted:
+                pose, verdict = upright, upright_verdict
     if scores is not None and len(scores) and pose.num_inliers:
         verdict.stats["median_inlier_score"] = round(float(np.median(np.asarray(scores)[pose.inliers])), 4)
     return pose, verdict

@@ -88,15 +88,16 @@ def verify_traits(matcher: object) -> dict[str, bool]:
 
 
 def verify_pair(matcher: object, matches: Matches, max_error_deg: float, min_inliers: int = 15,
-                options: VerifyOptions | None = None) -> tuple[RelativePose, Verdict]:
+                options: VerifyOptions | None = None, gravity: tuple | None = None) -> tuple[RelativePose, Verdict]:
     """Two-view verification of one pair's matches as this matcher's matches ask: the matcher's own ``verify``
     where it has one (a pooled matcher, :mod:`edm_sfm.matching.union`), else
-    :func:`~edm_sfm.geometry.verify.verify_matches` with its :func:`verify_traits`."""
+    :func:`~edm_sfm.geometry.verify.verify_matches` with its :func:`verify_traits`; ``gravity``: both panoramas'
+    (:attr:`Features.gravity`), if known."""
     own = getattr(matcher, "verify", None)
     if own is not None:
-        return own(matches, max_error_deg, min_inliers, options)
+        return own(matches, max_error_deg, min_inliers, options, gravity)
     return verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, max_error_deg, min_inliers, options,
-                          **verify_traits(matcher))
+                          **verify_traits(matcher), gravity=gravity)
 
 
 @dataclass
@@ -104,7 +105,8 @@ class Features:
     """Local features of one panorama: ``points`` (N,2) ERP pixels of an image of ``size`` (width, height),
     ``descriptors`` (N,D) float32, ``scores`` (N,) detection scores; ``source``: what they were extracted from
     (a cache's validity tag, e.g. the file's size and time); ``groups`` (N,) int, only for several extractors'
-    features side by side (:mod:`edm_sfm.matching.union`): which extractor found each."""
+    features side by side (:mod:`edm_sfm.matching.union`): which extractor found each; ``gravity`` (3,): the
+    panorama's gravity in its camera frame (:mod:`edm_sfm.geometry.gravity`) where the pipeline found one."""
 
     points: np.ndarray
     descriptors: np.ndarray
@@ -112,6 +114,7 @@ class Features:
     size: tuple[int, int]
     source: str = ""
     groups: np.ndarray | None = None
+    gravity: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.points)
@@ -119,7 +122,8 @@ class Features:
     def select(self, keep: np.ndarray) -> "Features":
         """The subset given by a boolean mask or index array."""
         groups = None if self.groups is None else self.groups[keep]
-        return Features(self.points[keep], self.descriptors[keep], self.scores[keep], self.size, self.source, groups)
+        return Features(self.points[keep], self.descriptors[keep], self.scores[keep], self.size, self.source, groups,
+                        self.gravity)
 
     def group(self, k: int) -> "Features":
         """The features of extractor ``k`` (all of them when there are no groups)."""
@@ -129,7 +133,8 @@ class Features:
         """Write as ``.npz`` atomically (an interrupted run never leaves half a file)."""
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as f:
-                extra = {} if self.groups is None else {"groups": self.groups}
+                extra = {name: value for name, value in (("groups", self.groups), ("gravity", self.gravity))
+                         if value is not None}
                 np.savez(f, points=self.points, descriptors=self.descriptors, scores=self.scores,
                          size=np.asarray(self.size), source=np.asarray(self.source), **extra)
 
@@ -139,7 +144,8 @@ class Features:
             width, height = (int(v) for v in data["size"])
             source = str(data["source"]) if "source" in data else ""
             groups = data["groups"] if "groups" in data else None
-            return cls(data["points"], data["descriptors"], data["scores"], (width, height), source, groups)
+            gravity = data["gravity"] if "gravity" in data else None
+            return cls(data["points"], data["descriptors"], data["scores"], (width, height), source, groups, gravity)
 
 
 @runtime_checkable

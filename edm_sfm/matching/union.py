@@ -84,7 +84,7 @@ class UnionMatcher:
                          for field in ("points_a", "points_b", "bearings_a", "bearings_b", "scores", "groups")))
 
     def verify(self, matches: Matches, max_error_deg: float, min_inliers: int = 15,
-               options: VerifyOptions | None = None) -> tuple[RelativePose, Verdict]:
+               options: VerifyOptions | None = None, gravity: tuple | None = None) -> tuple[RelativePose, Verdict]:
         """The pooled matches verified together, and the verdict kept only if some part's own matches also
         verify the pair alone (each as that part verifies on its own) with the same motion (rotation and baseline
         direction within :data:`AGREE_DEG`: a part must vouch for the pooled pose, not for another one); else a
@@ -92,14 +92,14 @@ class UnionMatcher:
         if matches.groups is None:
             raise ValueError("UnionMatcher.verify needs matches from UnionMatcher.match_features (with groups)")
         pose, verdict = verify_matches(matches.bearings_a, matches.bearings_b, matches.scores, max_error_deg,
-                                       min_inliers, options, **verify_traits(self))
+                                       min_inliers, options, **verify_traits(self), gravity=gravity)
         if not verdict.accepted:
             return pose, verdict
         for k, part in enumerate(self.parts):
             own = matches.select(matches.groups == k)
             if len(own) < min_inliers:
                 continue
-            alone, own_verdict = verify_pair(part, own, max_error_deg, min_inliers, options)
+            alone, own_verdict = verify_pair(part, own, max_error_deg, min_inliers, options, gravity)
             if own_verdict.accepted and _same_motion(alone, pose):
                 verdict.stats["verified_alone_by"] = part.name
                 return pose, verdict

@@ -41,7 +41,7 @@ from ..errors import InputError
 from ..images import ImageInfo, read_rgb
 from ..matching import load_matcher
 from ..matching.base import Features, Matcher
-from .pair_work import PairResult, match_features, match_pair, verify
+from .pair_work import PairResult, extract_features, match_features, match_pair, verify
 
 if TYPE_CHECKING:
     from distributed import Client, Future
@@ -214,7 +214,7 @@ def _unpack(mask: tuple[np.ndarray, tuple[int, int]] | None) -> np.ndarray | Non
 
 def extract_task(spec: MatcherSpec, path: str, max_width: int | None) -> Features:
     """The unmasked features of one panorama."""
-    return _matcher(spec).features(_read(path, max_width))
+    return extract_features(_matcher(spec), _read(path, max_width))
 
 
 def features_pairs_task(spec: MatcherSpec, features: dict[int, Features], widths: dict[int, int],
@@ -224,7 +224,8 @@ def features_pairs_task(spec: MatcherSpec, features: dict[int, Features], widths
     matcher, results = _matcher(spec), []
     for i, j in pairs:
         matches = match_features(matcher, features[i], features[j], widths[i], widths[j])
-        results.append(verify(matcher, matches, features[i].size[0], spec.max_error_px, spec.min_inliers))
+        results.append(verify(matcher, matches, features[i].size[0], spec.max_error_px, spec.min_inliers,
+                              (features[i].gravity, features[j].gravity)))
     return results, time.perf_counter() - started
 
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..geometry.gravity import estimate_gravity
 from ..images import ImageInfo, mask_lookup
 from ..matching.base import FeatureMatcher, Features, Matcher, Matches, verify_pair
 
@@ -43,6 +44,20 @@ def match_pair(
     return mask_matches(matches, info_a, info_b, masks)
 
 
+def extract_features(matcher: FeatureMatcher, rgb: np.ndarray) -> Features:
+    """A panorama's features and its gravity (:func:`~edm_sfm.geometry.gravity.estimate_gravity`; NaN where its
+    vertical lines give none), for the upright two-view pose (:func:`~edm_sfm.geometry.verify.verify_matches`)."""
+    features = matcher.features(rgb)
+    features.gravity = gravity_vector(rgb)
+    return features
+
+
+def gravity_vector(rgb: np.ndarray) -> np.ndarray:
+    """:func:`~edm_sfm.geometry.gravity.estimate_gravity`'s direction, or NaNs when it finds none."""
+    gravity = estimate_gravity(rgb)
+    return np.full(3, np.nan) if gravity is None else gravity.down
+
+
 def match_features(matcher: FeatureMatcher, features_a: Features, features_b: Features, width_a: int,
                    width_b: int) -> Matches:
     """Matches of two panoramas' (masked) features in full-resolution pixels, the panoramas ``width_*`` wide."""
@@ -51,12 +66,12 @@ def match_features(matcher: FeatureMatcher, features_a: Features, features_b: Fe
 
 
 def verify(matcher: object, matches: Matches, matching_width: int, max_error_px: float,
-           min_inliers: int) -> PairResult:
+           min_inliers: int, gravity: tuple | None = None) -> PairResult:
     """Two-view verification (:func:`~edm_sfm.matching.base.verify_pair`) of one pair's matches, the inlier
-    threshold ``max_error_px`` pixels at ``matching_width``."""
+    threshold ``max_error_px`` pixels at ``matching_width``; ``gravity``: both panoramas', if known."""
     if len(matches) < min_inliers:  # cannot reach min_inliers: the same failure, without a RANSAC
         return PairResult("failed", None, None, None, f"failed: {len(matches)} matches, fewer than {min_inliers}")
-    pose, verdict = verify_pair(matcher, matches, max_error_px * 360.0 / matching_width, min_inliers)
+    pose, verdict = verify_pair(matcher, matches, max_error_px * 360.0 / matching_width, min_inliers, gravity=gravity)
     if verdict.status == "failed":
         return PairResult("failed", None, None, None, verdict.reason)
     return PairResult(verdict.status, pose.rotation, pose.translation, matches.select(pose.inliers), verdict.reason)

@@ -34,7 +34,7 @@ from ..matching.pairs import needs_scores
 from ..matching.base import FeatureMatcher, Features, Matcher, Matches
 from .left_out import left_out
 from .metric_scale import parse_scale_from
-from .pair_work import PairResult, match_features, match_pair, verify
+from .pair_work import PairResult, extract_features, gravity_vector, match_features, match_pair, verify
 from .resume import OutLock, check_out_dir, matching_settings, reconcile
 
 log = logging.getLogger(__name__)
@@ -189,22 +189,26 @@ class FeatureStore:
         self._items[info.name] = self._masked(info, features)
 
     def pending(self, infos: list[ImageInfo]) -> list[ImageInfo]:
-        """Of ``infos``, those whose features are neither in memory nor on disk (those on disk are read in)."""
+        """Of ``infos``, those whose features are neither in memory nor on disk (those on disk are read in; a
+        cache written before features carried the panorama's gravity gets it added)."""
         todo = []
         for info in infos:
             if info.name not in self._items:
                 features = self._cached(info)
                 if features is None:
                     todo.append(info)
-                else:
-                    self._items[info.name] = self._masked(info, features)
+                    continue
+                if features.gravity is None:
+                    features.gravity = gravity_vector(self.cache.get(info))
+                    features.save(self.folder / f"{info.name}.npz")
+                self._items[info.name] = self._masked(info, features)
         return todo
 
     def get(self, info: ImageInfo) -> Features:
         """The features of one panorama without those on masked pixels."""
         if self.pending([info]):
             source = self.source(info)
-            self.add(info, self.matcher.features(self.cache.get(info)), source)
+            self.add(info, extract_features(self.matcher, self.cache.get(info)), source)
         return self._items[info.name]
 
     def match(self, info_a: ImageInfo, info_b: ImageInfo) -> Matches:
@@ -259,14 +263,16 @@ def _serial_results(todo: list[tuple[int, int]], infos: list[ImageInfo], matcher
                     options: ReconstructOptions) -> Iterator[tuple[tuple[int, int], PairResult]]:
     """Each pair of ``todo`` matched and verified in this process, in order."""
     for i, j in todo:
+        gravity = None
         if store is not None:
             matches = store.match(infos[i], infos[j])
             width = store.get(infos[i]).size[0]
+            gravity = (store.get(infos[i]).gravity, store.get(infos[j]).gravity)
         else:
             rgb_a, rgb_b = cache.get(infos[i]), cache.get(infos[j])
             matches = match_pair(matcher, rgb_a, rgb_b, infos[i], infos[j], masks)
             width = rgb_a.shape[1]
-        yield (i, j), verify(matcher, matches, width, options.max_error_px, options.min_inliers)
+        yield (i, j), verify(matcher, matches, width, options.max_error_px, options.min_inliers, gravity)
 
 
 def _cluster(options: ReconstructOptions) -> AbstractContextManager:
