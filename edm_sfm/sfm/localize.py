@@ -186,6 +186,12 @@ class _Matching:
         if info.name not in self.masks and (mask := self.lmap.mask(info)) is not None:
             self.masks[info.name] = mask
 
+    def gravity(self, query: ImageInfo, other: ImageInfo) -> tuple | None:
+        """Both panoramas' gravity from their features (as the map's pairs were verified), or None (no features)."""
+        if self.map_store is None:
+            return None
+        return self.query_store.get(query).gravity, self.map_store.get(other).gravity
+
     def match(self, query: ImageInfo, other: ImageInfo) -> tuple[Matches, int]:
         """(matches query -> map panorama in full-resolution pixels, the matching width)."""
         self._mask(query)
@@ -312,7 +318,8 @@ def verified_pairs(matching: _Matching, query: ImageInfo, options: LocalizeOptio
         for name in names:
             matches, width = matching.match(query, matching.lmap.infos[name])  # the query's width, each time
             jobs.append((name, matches, pool.submit(verify_pair, matching.matcher, matches,
-                                                     mapping.max_error_px * 360.0 / width, mapping.min_inliers)))
+                                                     mapping.max_error_px * 360.0 / width, mapping.min_inliers,
+                                                     gravity=matching.gravity(query, matching.lmap.infos[name]))))
         verified = []
         for name, matches, job in jobs:
             pose, verdict = job.result()
