@@ -85,22 +85,18 @@ def upright_relative_pose(bearings_a: np.ndarray, bearings_b: np.ndarray, down_a
     thr2 = math.sin(thr) ** 2
     P, Q, W = _parts(a, b)
     rng = np.random.default_rng(seed)
-
-    def score(R: np.ndarray, t: np.ndarray) -> float:  # MSAC: the truncated squared residuals, lower is better
-        return float(np.minimum(epipolar_sin2(skew(t) @ R, a, b), thr2).sum())
-
-    best_score, best = len(a) * thr2, None
+    best_score, best = len(a) * thr2, None  # MSAC: the truncated squared residuals, lower is better
     needed, k = iterations, 0
     while k < min(needed, iterations):
         k += 1
         sample = rng.choice(len(a), 3, replace=False)
         for theta in minimal_yaws(a[sample], b[sample]):
             R, t = _pose_of_yaw(theta, P[sample], Q[sample], W[sample])
-            value = score(R, t)  # the epipolar residual does not see the baseline's sign: chosen below
+            residuals = epipolar_sin2(skew(t) @ R, a, b)  # blind to the baseline's sign: chosen below
+            value = float(np.minimum(residuals, thr2).sum())
             if value < best_score:
                 best_score, best = value, (theta, t)
-                ratio = float((epipolar_sin2(skew(t) @ R, a, b) < thr2).mean())
-                needed = iterations_needed(ratio, 3, 0.9999)
+                needed = iterations_needed(float((residuals < thr2).mean()), 3, 0.9999)
     if best is None:
         return _failed(n_all, reason="too few inliers", solver="upright")
     theta, t = best
