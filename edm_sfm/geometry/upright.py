@@ -23,7 +23,7 @@ from scipy.optimize import minimize_scalar
 
 from edm_sfm.geometry.two_view import RelativePose, _failed, _final_inliers, _parallax, epipolar_sin2
 from edm_sfm.geometry.ransac import iterations_needed
-from edm_sfm.geometry.so3 import skew
+from edm_sfm.geometry.so3 import rotation_from_axis_angle, skew
 from edm_sfm.sphere import rotation_about_y, unit, unit_masked
 
 Y = np.array([0.0, 1.0, 0.0])
@@ -36,8 +36,7 @@ def levelling(down: np.ndarray) -> np.ndarray:
     s, c = float(np.linalg.norm(axis)), float(down @ Y)
     if s < 1e-12:
         return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    k = skew(axis / s)
-    return np.eye(3) + s * k + (1.0 - c) * k @ k
+    return rotation_from_axis_angle(axis / s * math.atan2(s, c))
 
 
 def _parts(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
