@@ -20,7 +20,9 @@ test that fails names the reason:
    is ``min_lift``, rising to ``dense_lift`` where chance is large;
 3. **spread**: the inliers cover at least ``min_coverage`` of the sphere in *both* images (equal-area cells of a
    coarse grid; for a dense matcher rising to ``dense_coverage`` where chance is large, as above), so a pose
-   fitted to a patch of coincidental matches (or to a cluster at the epipoles) fails.
+   fitted to a patch of coincidental matches (or to a cluster at the epipoles) fails. A sparse pose that fails
+   this bar alone, on at least ``weak_coverage`` of the sphere and above chance, is *weak* (a doorway pair, or a
+   coincidence): not verified, kept for :mod:`edm_sfm.sfm.group_join`, where only several that agree count.
 
 The null is the costly part (a 5-point RANSAC per shuffle: most of SIFT's matching time), so what cannot change
 the verdict is skipped: a sparse matcher's spread, whose bar does not depend on chance, is tested before it;
@@ -85,17 +87,25 @@ class VerifyOptions:
     # lost 2.6 AUC@5 to the gravity's own error), and a lower coverage bar let a wrong pair of two rooms that look
     # alike through (24 inliers on 6 % of the sphere, 3.4x chance, its baseline 82° off)
     upright: bool = True
+    # a sparse pose that fails the coverage bar alone, with inliers on at least this share of the sphere and
+    # sparse_lift x chance, is *weak* (``Verdict.weak``): not verified, but a candidate for joining groups of
+    # panoramas that no verified pair connects, where several agree on one placement (edm_sfm.sfm.group_join asks
+    # for 0.04: doorway pairs cover 6-8 % of the sphere on the empty-home tours). 1.0: off (the null it needs is
+    # not computed)
+    weak_coverage: float = 1.0
 
 
 @dataclass
 class Verdict:
     """``accepted``; ``status`` for the database ("ok", "pure_rotation" or "failed"); ``reason``, one line
-    ("ok: 812 inliers, ..." or "failed: inliers cover 4 % of the sphere"); ``stats``, the numbers tested."""
+    ("ok: 812 inliers, ..." or "failed: inliers cover 4 % of the sphere"); ``stats``, the numbers tested;
+    ``weak``: failed on the coverage bar alone (``VerifyOptions.weak_coverage``), a candidate for joining groups."""
 
     accepted: bool
     status: str
     reason: str
     stats: dict = field(default_factory=dict)
+    weak: bool = False
 
 
 def sphere_coverage(bearings: np.ndarray, bands: int = 6) -> float:
@@ -178,6 +188,19 @@ def required_coverage(chance: int, options: VerifyOptions, dense: bool = True) -
     return options.min_coverage + (options.dense_coverage - options.min_coverage) * share
 
 
+def _above_chance(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarray, max_error_deg: float,
+                  options: VerifyOptions, dense: bool, stats: dict) -> bool:
+    """The chance test: ``pose``'s inliers against the shuffled null (``chance_inliers`` and ``lift`` go into
+    ``stats``). The null stops at the first shuffling that already fails the pose: the same verdict, sooner."""
+    k = pose.num_inliers
+    chance = chance_inliers(bearings_a, bearings_b, max_error_deg, pose.status == "pure_rotation", options.null_trials,
+                            options.null_iterations, options.seed, pose.info.get("solver", "eight-point"),
+                            stop_at=rejecting_chance(k, options, dense), gravity=pose.info.get("gravity"))
+    stats["chance_inliers"] = chance
+    stats["lift"] = round(k / max(chance, 1), 2)
+    return k >= required_lift(chance, options, dense) * max(chance, 1)
+
+
 def verify_pose(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarray, max_error_deg: float,
                 options: VerifyOptions | None = None, dense: bool = False,
                 probabilities: np.ndarray | None = None) -> Verdict:
@@ -206,7 +229,10 @@ def verify_pose(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarr
         stats["solver"] = "upright"
     if not dense:
         if coverage < options.min_coverage:  # a sparse matcher's bar does not depend on chance
-            return Verdict(False, "failed", f"failed: inliers cover {100 * coverage:.0f} % of the sphere", stats)
+            failed = Verdict(False, "failed", f"failed: inliers cover {100 * coverage:.0f} % of the sphere", stats)
+            if coverage >= options.weak_coverage and pose.status == "ok":  # weak if above chance (the null)
+                failed.weak = _above_chance(pose, bearings_a, bearings_b, max_error_deg, options, False, stats)
+            return failed
         bound = chance_bound(n, max_error_deg)
         if k >= options.sparse_lift * options.null_skip * bound:
             stats["chance_bound"], stats["lift"] = round(bound, 1), round(k / bound, 2)
@@ -214,16 +240,11 @@ def verify_pose(pose: RelativePose, bearings_a: np.ndarray, bearings_b: np.ndarr
                            f"{stats['lift']:.0f}x the chance bound), covering {100 * coverage:.0f} % of the sphere",
                            stats)
 
-    # the null stops at the first shuffling that already fails the pose: the same verdict, sooner
-    chance = chance_inliers(bearings_a, bearings_b, max_error_deg, pose.status == "pure_rotation", options.null_trials,
-                            options.null_iterations, options.seed, pose.info.get("solver", "eight-point"),
-                            stop_at=rejecting_chance(k, options, dense), gravity=pose.info.get("gravity"))
-    stats["chance_inliers"] = chance
-    stats["lift"] = round(k / max(chance, 1), 2)
-    lift = required_lift(chance, options, dense)
-    if k < lift * max(chance, 1):
+    if not _above_chance(pose, bearings_a, bearings_b, max_error_deg, options, dense, stats):
+        chance, lift = stats["chance_inliers"], required_lift(stats["chance_inliers"], options, dense)
         return Verdict(False, "failed", f"failed: {k} inliers not above chance ({chance} or more for shuffled "
                        f"matches, {lift:.1f}x needed)", stats)
+    chance = stats["chance_inliers"]
     if coverage < required_coverage(chance, options, dense):
         return Verdict(False, "failed", f"failed: inliers cover {100 * coverage:.0f} % of the sphere", stats)
     return Verdict(True, pose.status, f"{pose.status}: {k} inliers ({100 * k / max(n, 1):.0f} %, {stats['lift']:.0f}x "
@@ -257,7 +278,7 @@ def verify_matches(bearings_a: np.ndarray, bearings_b: np.ndarray, scores: np.nd
         if upright.status == "ok":
             upright.info["gravity"] = gravity
             upright_verdict = verify_pose(upright, bearings_a, bearings_b, max_error_deg, options, dense, weights)
-            if upright_verdict.accepted:
+            if upright_verdict.accepted or upright_verdict.weak:  # the upright pose is the better-conditioned one
                 pose, verdict = upright, upright_verdict
     if scores is not None and len(scores) and pose.num_inliers:
         verdict.stats["median_inlier_score"] = round(float(np.median(np.asarray(scores)[pose.inliers])), 4)

@@ -9,20 +9,25 @@ import numpy as np
 
 from ..geometry.gravity import estimate_gravity
 from ..images import ImageInfo, mask_lookup
-from ..matching.base import FeatureMatcher, Features, Matcher, Matches, verify_pair
+from ..matching.base import FeatureMatcher, Features, Matcher, Matches, is_dense, verify_pair
 
 
 @dataclass
 class PairResult:
     """A verified pair, ready for the database: ``status`` ("ok", "pure_rotation" or "failed"), the pose
     (``cam2_from_cam1``, None when failed), the inlier matches in full-resolution pixels (None when failed) and the
-    verdict's one-line reason."""
+    verdict's one-line reason. A failed pair of a sparse matcher keeps its ``matches`` (at least ``min_inliers``),
+    both panoramas' ``gravity`` and the inlier threshold in degrees, for :mod:`edm_sfm.sfm.weak_pairs` (not the
+    database)."""
 
     status: str
     rotation: np.ndarray | None
     translation: np.ndarray | None
     inliers: Matches | None
     reason: str
+    matches: Matches | None = None
+    gravity: tuple | None = None
+    max_error_deg: float = 0.0
 
 
 def mask_matches(matches: Matches, info_a: ImageInfo, info_b: ImageInfo, masks: dict[str, np.ndarray]) -> Matches:
@@ -71,7 +76,9 @@ def verify(matcher: object, matches: Matches, matching_width: int, max_error_px:
     threshold ``max_error_px`` pixels at ``matching_width``; ``gravity``: both panoramas', if known."""
     if len(matches) < min_inliers:  # cannot reach min_inliers: the same failure, without a RANSAC
         return PairResult("failed", None, None, None, f"failed: {len(matches)} matches, fewer than {min_inliers}")
-    pose, verdict = verify_pair(matcher, matches, max_error_px * 360.0 / matching_width, min_inliers, gravity=gravity)
+    max_error_deg = max_error_px * 360.0 / matching_width
+    pose, verdict = verify_pair(matcher, matches, max_error_deg, min_inliers, gravity=gravity)
     if verdict.status == "failed":
-        return PairResult("failed", None, None, None, verdict.reason)
+        kept = None if is_dense(matcher) else matches  # a dense matcher's false matches agree with each other
+        return PairResult("failed", None, None, None, verdict.reason, kept, gravity, max_error_deg)
     return PairResult(verdict.status, pose.rotation, pose.translation, matches.select(pose.inliers), verdict.reason)

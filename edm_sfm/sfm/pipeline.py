@@ -32,6 +32,8 @@ from ..masking import CameraFixedMask, detect_camera_fixed
 from ..matching import load_matcher, retrieval, select_pairs
 from ..matching.pairs import needs_scores
 from ..matching.base import FeatureMatcher, Features, Matcher, Matches
+from . import weak_pairs
+from .group_join import join_groups
 from .left_out import left_out
 from .metric_scale import parse_scale_from
 from .pair_work import PairResult, extract_features, gravity_vector, match_features, match_pair, verify
@@ -216,12 +218,18 @@ class FeatureStore:
         return match_features(self.matcher, self.get(info_a), self.get(info_b), info_a.width, info_b.width)
 
 
-def _store(db: ErpDatabase, quantizer: KeypointQuantizer, ids: tuple[int, int], result: PairResult) -> str:
+def _store(db: ErpDatabase, quantizer: KeypointQuantizer, ids: tuple[int, int], names: tuple[str, str],
+           result: PairResult) -> str:
     """The database write of one verified pair (:func:`~edm_sfm.sfm.pair_work.verify`): its inliers quantised
     into keypoints (tracks across pairs: the order of the writes decides the keypoint indices), its matches and
-    two-view geometry. Returns the verdict's one-line reason (e.g. "failed: inliers cover ...")."""
+    two-view geometry; a failed pair's matches beside the database. Returns the verdict's one-line reason (e.g.
+    "failed: inliers cover ...")."""
     id_a, id_b = ids
     index_matches = np.zeros((0, 2), np.uint32)
+    if result.matches is not None:  # a failed pair's matches, before its record (see edm_sfm.sfm.weak_pairs)
+        matches, gravity = result.matches, result.gravity or (None, None)
+        weak_pairs.save(weak_pairs.folder_of(db.path), weak_pairs.WeakPair(
+            id_a, id_b, *names, matches.points_a, matches.points_b, matches.scores, *gravity, result.max_error_deg))
     if result.inliers is not None:
         inliers = result.inliers
         index_matches = quantizer.add_pair(id_a, id_b, inliers.points_a, inliers.points_b, inliers.scores)
@@ -291,8 +299,10 @@ def match_into_database(
 ) -> dict:
     """Fill the database with verified matches for the selected pairs; returns pair counts for the report:
     ``selected``, ``matched`` (this run; the rest were already in the database), over the whole
-    database, ``ok``, ``pure_rotation``, ``failed`` and ``median_inliers``, and ``failure_reasons``: this run's
-    rejected pairs by reason (e.g. ``{"N inliers not above chance": 3}``).
+    database, ``ok``, ``pure_rotation``, ``failed`` and ``median_inliers``, ``failure_reasons``: this run's
+    rejected pairs by reason (e.g. ``{"N inliers not above chance": 3}``), and ``joined``: the failed pairs that
+    joined groups of panoramas no verified pair connected (:func:`~edm_sfm.sfm.group_join.join_groups`; they
+    count as ``ok`` from then on).
 
     With ``options.dask`` or ``options.workers`` (or a Dask ``client``) the features and pairs are computed on a
     Dask cluster (:mod:`edm_sfm.sfm.distributed`); this process alone writes the database, in the same order as a
@@ -338,7 +348,7 @@ def match_into_database(
         reasons: Counter = Counter()
         desc = f"matching ({options.matcher}{', dask' if cluster is not None else ''})"
         for (i, j), result in tqdm(results, desc=desc, unit="pair", total=len(todo), disable=not progress):
-            reason = _store(db, quantizer, (ids[i], ids[j]), result)
+            reason = _store(db, quantizer, (ids[i], ids[j]), (infos[i].name, infos[j].name), result)
             if reason.startswith("failed"):
                 reasons[failure_kind(reason)] += 1
         counts = {"selected": len(pairs), "matched": len(todo), **_database_pair_statistics(db),
@@ -347,7 +357,13 @@ def match_into_database(
             counts["retrieval_seconds"] = round(retrieval_s, 3)  # features of every panorama and the ranking
         if store is not None:
             counts["features_extracted"] = store.extracted
-        return counts
+    counts["joined"] = join_groups(database_path, options.cell_size)
+    if counts["joined"]["pairs_joined"]:
+        log.info("%d failed pairs that agree joined %d groups of panoramas into %d", counts["joined"]["pairs_joined"],
+                 counts["joined"]["groups_before"], counts["joined"]["groups_after"])
+        with ErpDatabase(database_path) as db:
+            counts.update(_database_pair_statistics(db))
+    return counts
 
 
 def _run_mapper(out: Path, images: Path, options: ReconstructOptions, progress: bool):

@@ -24,7 +24,7 @@ from ..fileio import write_json
 
 SETTINGS_FILE = "matching.json"
 LOCK_FILE = ".edm-sfm.lock"
-DERIVED = ("database.db", "dense")  # what --overwrite removes: the matches and what was made from them
+DERIVED = ("database.db", "weak_pairs", "dense")  # what --overwrite removes: the matches and what was made from them
 
 
 def check_out_dir(out: Path) -> None:
