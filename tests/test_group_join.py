@@ -31,9 +31,15 @@ GROUPS = [[0, 1, 2, 3], [4, 5, 6]]
 _MATCHES = np.stack([np.arange(40), np.arange(40)], axis=1).astype(np.uint32)
 
 
-def _relative(i: int, j: int, turn_deg: float = 0.0, direction_error_deg: float = 0.0, seed: int = 0):
-    """``cam_j_from_cam_i`` of the true poses, its rotation turned by ``turn_deg`` and its baseline by
-    ``direction_error_deg`` about random axes."""
+def _gravity(k: int) -> np.ndarray:
+    """Camera k's gravity in its own frame (the world's down is +y)."""
+    return ROTATIONS[k] @ np.array([0.0, 1.0, 0.0])
+
+
+def _relative(i: int, j: int, turn_deg: float = 0.0, direction_error_deg: float = 0.0, seed: int = 0,
+              lift_deg: float = 0.0):
+    """``cam_j_from_cam_i`` of the true poses, its rotation turned by ``turn_deg`` about a random axis and its
+    baseline turned by ``direction_error_deg`` about the vertical (it stays level) and by ``lift_deg`` up."""
     rng = np.random.default_rng(seed)
     R = ROTATIONS[j] @ ROTATIONS[i].T
     t = ROTATIONS[j] @ (CENTRES[i] - CENTRES[j])
@@ -42,8 +48,10 @@ def _relative(i: int, j: int, turn_deg: float = 0.0, direction_error_deg: float 
         axis = rng.normal(size=3)
         R = rotation_from_axis_angle(axis / np.linalg.norm(axis) * math.radians(turn_deg)) @ R
     if direction_error_deg:
-        axis = np.cross(t, rng.normal(size=3))
-        t = rotation_from_axis_angle(axis / np.linalg.norm(axis) * math.radians(direction_error_deg)) @ t
+        t = rotation_from_axis_angle(_gravity(j) * math.radians(direction_error_deg)) @ t
+    if lift_deg:
+        axis = np.cross(t, _gravity(j))
+        t = rotation_from_axis_angle(axis / np.linalg.norm(axis) * math.radians(lift_deg)) @ t
     return R, t
 
 
@@ -58,9 +66,9 @@ def _matches(R: np.ndarray, t: np.ndarray, rng, n: int = 60) -> tuple[np.ndarray
             sphere.bearing_to_pixel(points_b / np.linalg.norm(points_b, axis=1, keepdims=True), 400, 200))
 
 
-def _database(path, weak: list[tuple[int, int, float, float]]) -> str:
+def _database(path, weak: list[tuple]) -> str:
     """Verified pairs within each room (the true poses), and failed pairs (i, j, rotation error, direction
-    error) whose matches fit that wrong motion, kept as weak-pair files."""
+    error[, lift]) whose matches fit that wrong motion, kept as weak-pair files with the true gravity."""
     rng = np.random.default_rng(1)
     with ErpDatabase(path) as db:
         ids = [db.add_image(f"{k}.jpg", 400, 200) for k in range(len(CENTRES))]
@@ -76,10 +84,10 @@ def _database(path, weak: list[tuple[int, int, float, float]]) -> str:
             if not db.has_pair(ids[a], ids[b]):
                 db.write_pair(ids[a], ids[b], np.zeros((0, 2), np.uint32))
     folder = weak_pairs.folder_of(path)
-    for k, (a, b, turn, off) in enumerate(weak):
-        points_a, points_b = _matches(*_relative(a, b, turn, off, seed=k), rng)
+    for k, (a, b, turn, off, *lift) in enumerate(weak):
+        points_a, points_b = _matches(*_relative(a, b, turn, off, k, *lift), rng)
         weak_pairs.save(folder, weak_pairs.WeakPair(ids[a], ids[b], f"{a}.jpg", f"{b}.jpg", points_a, points_b,
-                                                    np.ones(len(points_a)), None, None, 1.8))
+                                                    np.ones(len(points_a)), _gravity(a), _gravity(b), 1.8))
     return str(path)
 
 
@@ -89,11 +97,11 @@ def _groups(path) -> list[list[str]]:
 
 
 def test_agreeing_weak_pairs_join_the_groups_and_wrong_ones_stay_out(tmp_path):
-    right = [(0, 4, 0.5, 1.0), (2, 6, 0.8, 1.5), (3, 5, 0.3, 0.5)]
+    right = [(0, 4, 0.5, 1.0), (2, 6, 0.8, 1.5), (3, 5, 0.3, 0.5), (1, 5, 0.4, 1.0), (3, 6, 0.5, 1.0)]
     wrong = [(1, 4, 0.5, 60.0), (1, 6, 1.0, 100.0), (2, 4, 40.0, 0.0)]  # baselines off, one rotation off
     path = _database(tmp_path / "database.db", right + wrong)
     stats = join_groups(path)
-    assert stats["pairs_joined"] == 3 and stats["groups_before"] == 3 and stats["groups_after"] == 2
+    assert stats["pairs_joined"] == 5 and stats["groups_before"] == 3 and stats["groups_after"] == 2
     assert _groups(path) == [[f"{k}.jpg" for k in range(7)]]  # 7 has no weak pair: alone
     with ErpDatabase(path) as db:
         for k, (a, b, *_) in enumerate(right):  # verified now, with the motion their matches fit
@@ -105,9 +113,21 @@ def test_agreeing_weak_pairs_join_the_groups_and_wrong_ones_stay_out(tmp_path):
     assert join_groups(path)["pairs_joined"] == 0  # run again: nothing more to join
 
 
-def test_two_agreeing_pairs_are_not_enough(tmp_path):
-    path = _database(tmp_path / "database.db", [(0, 4, 0.5, 1.0), (2, 6, 0.8, 1.5)])
-    assert join_groups(path)["pairs_joined"] == 0
+def test_two_placements_as_well_supported_do_not_join(tmp_path):
+    # the four right pairs and three of them with a wrong one (1-4, 60° off) fit two placements equally well
+    path = _database(tmp_path / "database.db", [(0, 4, 0.5, 1.0), (2, 6, 0.8, 1.5), (3, 5, 0.3, 0.5),
+                                                (1, 5, 0.4, 1.0), (1, 4, 0.5, 60.0)])
+    stats = join_groups(path)
+    assert stats["pairs_joined"] == 0 and "ambiguous" in stats["attempts"][0]
+
+
+def test_three_agreeing_pairs_are_not_enough_for_a_group(tmp_path):
+    # three level baselines fit some placement of a group whatever they are: no evidence
+    # (a fourth failed pair, its baseline 25° off level, is no candidate)
+    path = _database(tmp_path / "database.db", [(0, 4, 0.5, 1.0), (2, 6, 0.8, 1.5), (1, 4, 0.5, 60.0),
+                                                (3, 5, 0.0, 0.0, 25.0)])
+    stats = join_groups(path)
+    assert stats["pairs_joined"] == 0 and "3 of 3 candidates agree (need 4)" in stats["attempts"][0]
     assert len(_groups(path)) == 2
 
 
@@ -117,7 +137,7 @@ def test_weak_pairs_of_look_alike_rooms_do_not_join(tmp_path):
     path = _database(tmp_path / "database.db", wrong)
     stats = join_groups(path)
     assert stats["pairs_joined"] == 0 and len(_groups(path)) == 2
-    assert "no three of 5 candidates agree" in stats["attempts"][0]
+    assert "of 5 candidates agree (need 4)" in stats["attempts"][0]
 
 
 def test_a_panorama_without_verified_pairs_joins_through_three(tmp_path):
@@ -126,6 +146,16 @@ def test_a_panorama_without_verified_pairs_joins_through_three(tmp_path):
     stats = join_groups(path)
     assert stats["pairs_joined"] == 3
     assert [f"{k}.jpg" for k in (0, 1, 2, 3, 7)] in _groups(path)
+
+
+def test_candidates_that_agree_on_lifting_one_room_do_not_join(tmp_path):
+    # the four agree on a placement (B up a storey and larger), but a tripod stays level
+    path = _database(tmp_path / "database.db", [(0, 4, 0.0, 0.0, 25.0), (2, 6, 0.0, 0.0, 25.0),
+                                                (3, 5, 0.0, 0.0, 25.0), (1, 5, 0.0, 0.0, 25.0)])
+    stats = join_groups(path)
+    assert stats["pairs_joined"] == 0 and "0 with a pose" in stats["attempts"][0]
+    level = join_groups(path, options=JoinOptions(max_elevation_deg=90.0))
+    assert level["pairs_joined"] == 4  # without the level rule they would join
 
 
 def test_no_weak_pairs_no_work(tmp_path):
@@ -175,7 +205,7 @@ def test_a_candidate_pose_leaves_the_floor_round_the_tripod_out():
     floor_a = np.column_stack([rng.uniform(0, 400, 120), rng.uniform(175, 199, 120)])  # near both nadirs
     floor_b = np.column_stack([(floor_a[:, 0] + 37.0) % 400, floor_a[:, 1]])  # fit a 33° turn: 3x the true matches
     pair = weak_pairs.WeakPair(1, 5, "0.jpg", "4.jpg", np.vstack([right_a, floor_a]), np.vstack([right_b, floor_b]),
-                               np.ones(160), None, None, 1.8)
+                               np.ones(160), _gravity(0), _gravity(4), 1.8)
     candidate = solve_candidate(pair, (400, 200), (400, 200), JoinOptions())
     assert candidate is not None and rotation_angle_deg(candidate.rotation, R) < 0.5
     assert candidate.inliers.max() < 40  # only the matches above the floor

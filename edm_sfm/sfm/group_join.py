@@ -5,10 +5,11 @@ verifier's bar (9 %, which a wrong pair of two rooms that look alike can pass at
 pairs leave such a tour in groups. The matches of every failed pair are kept (:mod:`edm_sfm.sfm.weak_pairs`); for
 the pairs between two groups the pose is solved again without the matches near either nadir (the floor round the
 tripod, which the other panorama sees from metres away if at all, and whose repeated texture pulls the pose of a
-doorway pair off), with the upright solver where both panoramas have a gravity, and a pose the verifier accepts or
-finds *weak* (its coverage bar alone failed, ``VerifyOptions.weak_coverage``) is a candidate. One candidate is no
-evidence; several that place one group against the other the same way are: a wrong pair's baseline points
-anywhere (on the look-alike rooms of the empty-home tours, 30-130° off), so three wrong pairs almost never agree.
+doorway pair off) with the upright solver (both panoramas need a gravity). A pose the verifier accepts or finds
+*weak* (its coverage bar alone failed, ``VerifyOptions.weak_coverage``) whose baseline is level (a tripod keeps
+the camera at one height, as the camera-height resection assumes) is a candidate. One candidate is no evidence;
+several that place one group against the other the same way are: a wrong pair's baseline points anywhere (on the
+look-alike rooms of the empty-home tours, 30-130° off), so wrong pairs rarely agree.
 
 For two groups A and B (connected components of the verified view graph, after the mapper's rotation-cycle
 check), each group's own frame comes from its verified pairs (rotation averaging and translation recovery, as in
@@ -16,9 +17,11 @@ the gtsam mapper); a candidate (a in A, b in B) then says how B's frame sits in 
 relative rotation) and the direction from a's centre to b's. A placement (``Q``, scale ``s``, shift ``t``:
 ``X_A = s Q X_B + t``) is hypothesised from every three candidates that agree on ``Q``, refitted on the candidates
 it explains (rotation within ``rotation_deg``, direction within ``direction_deg``) and kept with the most of them.
-With at least ``min_pairs`` candidates and no second placement that explains as many others, those pairs are
-written into the database as verified pairs (their inliers, their pose), and the groups are one. Repeated until no
-two groups join; every mapper then sees them joined.
+A level direction constrains one horizontal offset, so 2 candidates fix a single panorama's place and 3 a group's
+(shift and scale): their agreement says nothing, and the join needs ``min_extra`` more (3 and 4 in all), and no
+placement that puts B elsewhere with as many (or with enough of the other candidates). Then those pairs are
+written into the database as verified pairs (their inliers, their pose), and the groups are one. Repeated until
+no two groups join; every mapper then sees them joined.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from itertools import combinations
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from tqdm import tqdm
 
 from .. import sphere
 from ..colmap.database import ErpDatabase, PairGeometry
@@ -48,13 +52,20 @@ log = logging.getLogger(__name__)
 class JoinOptions:
     """When failed pairs join two groups (chosen on the empty-home tours, see the module docstring)."""
 
-    min_pairs: int = 3  # candidates that must agree on one placement (hypotheses come from three)
+    # candidates that must agree on one placement beyond those that fix it: with level baselines a direction
+    # constrains one horizontal offset, so a single panorama's position takes 2 and a group's shift and scale 3
+    # (three level candidates always fit some placement of a group: their agreement is no evidence)
+    min_extra: int = 1
     rotation_deg: float = 3.0  # a weak pair's rotation and the placement's
     direction_deg: float = 5.0  # a weak pair's baseline direction and the placement's
     min_inliers: int = 15  # of the view graph (as the mappers') and of a candidate's pose
     cycle_max_error_deg: float = 3.0  # the rotation-cycle check of the view graph (as the gtsam mapper's)
     nadir_deg: float = 30.0  # matches this close to either panorama's nadir are left out of a candidate's pose
     weak_coverage: float = 0.04  # a candidate's inliers cover at least this share of the sphere in each panorama
+    # a candidate's baseline is within this of level in both panoramas' gravity: a tripod keeps the camera at one
+    # height (as the camera-height resection assumes), and on the empty-home tours the right candidates were
+    # within 3.9°, 41 of 50 wrong ones between two homes and 33 of 37 between a tour's rooms beyond 5°
+    max_elevation_deg: float = 5.0
 
 
 @dataclass
@@ -75,22 +86,34 @@ class Candidate:
 
 def solve_candidate(pair: weak_pairs.WeakPair, size_a: tuple[int, int], size_b: tuple[int, int],
                     options: JoinOptions) -> Candidate | None:
-    """A failed pair's pose from its matches away from the nadirs, if the verifier accepts it or finds it weak."""
+    """A failed pair's pose from its matches away from the nadirs (upright: both panoramas need a gravity), if the
+    verifier accepts it or finds it weak and its baseline is level."""
     keep = np.ones(len(pair.points_a), bool)
     for points, (_, height) in ((pair.points_a, size_a), (pair.points_b, size_b)):
         latitude = (points[:, 1] / height - 0.5) * 180.0  # degrees, positive downwards
         keep &= latitude < 90.0 - options.nadir_deg
-    if keep.sum() < options.min_inliers:
+    gravity = (pair.gravity_a, pair.gravity_b)
+    if keep.sum() < options.min_inliers or not usable_gravity(gravity):
         return None
     bearings_a = sphere.pixel_to_bearing(pair.points_a[keep], *size_a)
     bearings_b = sphere.pixel_to_bearing(pair.points_b[keep], *size_b)
-    gravity = (pair.gravity_a, pair.gravity_b)
     verify_options = VerifyOptions(min_inliers=options.min_inliers, weak_coverage=options.weak_coverage)
     pose, verdict = verify_matches(bearings_a, bearings_b, None, pair.max_error_deg, options=verify_options,
-                                   gravity=gravity if usable_gravity(gravity) else None)
+                                   gravity=gravity)
     if not (verdict.accepted or verdict.weak) or pose.status != "ok":
         return None
+    if baseline_elevation_deg(pose.rotation, pose.translation, *gravity) > options.max_elevation_deg:
+        return None
     return Candidate(pair, pose.rotation, pose.translation, np.flatnonzero(keep)[pose.inliers])
+
+
+def baseline_elevation_deg(rotation: np.ndarray, translation: np.ndarray, gravity_a: np.ndarray,
+                           gravity_b: np.ndarray) -> float:
+    """How far the baseline of ``x_b = R x_a + t`` is from level, the larger of the angles in a's and b's gravity."""
+    in_b = translation / np.linalg.norm(translation)  # b -> a, in b's frame
+    in_a = rotation.T @ in_b
+    return max(math.degrees(math.asin(min(1.0, abs(float(g @ d) / np.linalg.norm(g)))))
+               for g, d in ((gravity_a, in_a), (gravity_b, in_b)))
 
 
 @dataclass
@@ -201,19 +224,36 @@ def _placements(cues: list[_Cue], options: JoinOptions) -> list[Placement]:
     return sorted(found.values(), key=lambda p: -len(p.cues))
 
 
-def best_placement(cues: list[_Cue], options: JoinOptions) -> tuple[Placement | None, str]:
-    """The placement of B in A that the cues support, or None, with why (one line)."""
+def needed_candidates(group_size: int, options: JoinOptions) -> int:
+    """How many candidates must agree to place a group of ``group_size`` panoramas (see ``JoinOptions.min_extra``)."""
+    return (2 if group_size == 1 else 3) + options.min_extra
+
+
+def best_placement(cues: list[_Cue], needed: int, options: JoinOptions) -> tuple[Placement | None, str]:
+    """The placement of B in A that at least ``needed`` cues support, or None, with why (one line)."""
     placements = _placements(cues, options)
     if not placements:
         return None, f"no three of {len(cues)} candidates agree on one placement"
-    if len(placements[0].cues) < options.min_pairs:
-        return None, f"at most {len(placements[0].cues)} of {len(cues)} candidates agree (need {options.min_pairs})"
+    if len(placements[0].cues) < needed:
+        return None, f"at most {len(placements[0].cues)} of {len(cues)} candidates agree (need {needed})"
     best = placements[0]
-    rival = next((p for p in placements[1:] if not set(p.cues) & set(best.cues)), None)
-    if rival is not None and len(rival.cues) >= options.min_pairs:
-        return None, (f"two placements each explain {len(best.cues)} and {len(rival.cues)} of {len(cues)} "
-                      "candidates (ambiguous)")
+    for rival in placements[1:]:
+        disjoint = not set(rival.cues) & set(best.cues)
+        if (len(rival.cues) == len(best.cues) or disjoint and len(rival.cues) >= needed) \
+                and _apart(best, rival, cues):
+            return None, (f"two placements each explain {len(best.cues)} and {len(rival.cues)} of {len(cues)} "
+                          "candidates (ambiguous)")
     return best, f"{len(best.cues)} of {len(cues)} candidates agree"
+
+
+def _apart(first: Placement, second: Placement, cues: list[_Cue], share: float = 0.2) -> bool:
+    """Whether two placements put B's panoramas (those of the cues) in different places: further apart than
+    ``share`` of the median baseline of the first's cues."""
+    centres = np.stack([c.centre_b for c in cues])
+    one = first.scale * centres @ first.q.T + first.shift
+    two = second.scale * centres @ second.q.T + second.shift
+    baselines = [np.linalg.norm(one[k] - cues[k].centre_a) for k in first.cues]
+    return bool(np.max(np.linalg.norm(one - two, axis=1)) > share * np.median(baselines))
 
 
 def _verified_graph(database_path, options: JoinOptions) -> ViewGraph:
@@ -243,9 +283,11 @@ def _names(graph: ViewGraph, group: set[int]) -> str:
     return ",".join(sorted(graph.names[n] for n in group))
 
 
-def join_groups(database_path, cell_size: float = 2.0, options: JoinOptions | None = None) -> dict:
+def join_groups(database_path, cell_size: float = 2.0, options: JoinOptions | None = None,
+                progress: bool = False) -> dict:
     """Join the database's groups through agreeing failed pairs (see the module docstring); returns counts for the
-    report: ``groups_before``, ``groups_after``, ``pairs_joined`` and one line per join tried (``attempts``)."""
+    report: ``groups_before``, ``groups_after``, ``pairs_joined`` and one line per join tried (``attempts``).
+    Each failed pair between two groups costs about a second (its pose and the verifier's chance level)."""
     options = options or JoinOptions()
     folder = weak_pairs.folder_of(database_path)
     if not any(folder.glob("*.npz")) if folder.is_dir() else True:
@@ -266,17 +308,18 @@ def join_groups(database_path, cell_size: float = 2.0, options: JoinOptions | No
         chosen = None
         for (ka, kb), found in sorted(between.items(), key=lambda kv: -len(kv[1])):
             key = (frozenset(groups[ka]), frozenset(groups[kb]))
-            if len(found) < options.min_pairs or key in tried:
+            needed = needed_candidates(len(groups[kb]), options)
+            if len(found) < needed or key in tried:
                 continue
             tried.add(key)
-            for pair in found:
-                if (pair.a, pair.b) not in solved:
-                    solved[(pair.a, pair.b)] = solve_candidate(pair, graph.sizes[pair.a], graph.sizes[pair.b], options)
+            todo = [pair for pair in found if (pair.a, pair.b) not in solved]
+            for pair in tqdm(todo, desc="joining groups (failed pairs' poses)", unit="pair", disable=not progress):
+                solved[(pair.a, pair.b)] = solve_candidate(pair, graph.sizes[pair.a], graph.sizes[pair.b], options)
             candidates = [c.seen_from(c.pair.a if group_of[c.pair.a] == ka else c.pair.b)
                           for c in (solved[(p.a, p.b)] for p in found) if c is not None]
             frame_a, frame_b = group_frame(graph, groups[ka]), group_frame(graph, groups[kb])
             cues = [c for c in (_cue(c, frame_a, frame_b) for c in candidates) if c is not None]
-            placement, why = best_placement(cues, options)
+            placement, why = best_placement(cues, needed, options)
             stats["attempts"].append(f"{_names(graph, groups[kb])} -> {_names(graph, groups[ka])}: "
                                      f"{len(found)} failed pairs, {len(cues)} with a pose: {why}")
             if placement is not None:
