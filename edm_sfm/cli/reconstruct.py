@@ -30,8 +30,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--matcher", choices=MATCHERS, default=defaults.matcher,
                    help="feature matcher (default %(default)s: ALIKED + LightGlue, trained on real photographs, and "
                    "SIFT, each pair matched by both and the matches pooled, a pair kept only when one of them "
-                   "verifies it alone: on the rendered empty-home tours 46 of 48 placed right with the gtsam mapper "
-                   "and 48 with colmap-global, none wrong, against 44 and 44 for aliked alone); aliked alone is "
+                   "verifies it alone: on the rendered empty-home test tours at 2048 wide 46 of 48 placed right "
+                   "with the gtsam mapper, none wrong, 44 right of 46 placed with colmap-global); aliked alone is "
                    "about 10 %% faster; sift for panoramas under about 640 pixels wide")
     p.add_argument("--mapper", choices=MAPPERS, default=defaults.mapper, help="pose solver (default %(default)s)")
     p.add_argument("--max-size", type=int, default=defaults.max_size, metavar="PX",

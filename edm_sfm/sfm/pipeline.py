@@ -33,7 +33,6 @@ from ..matching import load_matcher, retrieval, select_pairs
 from ..matching.pairs import needs_scores
 from ..matching.base import FeatureMatcher, Features, Matcher, Matches
 from . import weak_pairs
-from .group_join import join_groups
 from .left_out import left_out
 from .metric_scale import parse_scale_from
 from .pair_work import PairResult, extract_features, gravity_vector, match_features, match_pair, verify
@@ -357,6 +356,8 @@ def match_into_database(
             counts["retrieval_seconds"] = round(retrieval_s, 3)  # features of every panorama and the ranking
         if store is not None:
             counts["features_extracted"] = store.extracted
+    from .group_join import join_groups  # gtsam (its group frames) loads only when it is used
+
     counts["joined"] = join_groups(database_path, options.cell_size, progress=progress)
     if counts["joined"]["pairs_joined"]:
         log.info("%d failed pairs that agree joined %d groups of panoramas into %d", counts["joined"]["pairs_joined"],
