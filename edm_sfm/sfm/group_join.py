@@ -56,15 +56,15 @@ class JoinOptions:
     # constrains one horizontal offset, so a single panorama's position takes 2 and a group's shift and scale 3
     # (three level candidates always fit some placement of a group: their agreement is no evidence)
     min_extra: int = 1
-    rotation_deg: float = 3.0  # a weak pair's rotation and the placement's
-    direction_deg: float = 5.0  # a weak pair's baseline direction and the placement's
+    rotation_deg: float = 3.0  # a candidate's rotation and the placement's
+    direction_deg: float = 5.0  # a candidate's baseline direction and the placement's
     min_inliers: int = 15  # of the view graph (as the mappers') and of a candidate's pose
     cycle_max_error_deg: float = 3.0  # the rotation-cycle check of the view graph (as the gtsam mapper's)
     nadir_deg: float = 30.0  # matches this close to either panorama's nadir are left out of a candidate's pose
     weak_coverage: float = 0.04  # a candidate's inliers cover at least this share of the sphere in each panorama
     # a candidate's baseline is within this of level in both panoramas' gravity: a tripod keeps the camera at one
     # height (as the camera-height resection assumes), and on the empty-home tours the right candidates were
-    # within 3.9°, 41 of 50 wrong ones between two homes and 33 of 37 between a tour's rooms beyond 5°
+    # within 3.9°, 41 of 50 wrong ones between two homes and 29 of 33 between a tour's rooms beyond 5° (in b's gravity)
     max_elevation_deg: float = 5.0
 
 
