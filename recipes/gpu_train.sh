@@ -27,7 +27,7 @@ note() { echo "$(elapsed) s: $*" | tee -a "$OUT/timings.txt"; }
 if [ -n "${SMOKE:-}" ]; then  # a check of the recipe on a CPU: tiny data, a few steps
   HOMES=8; HOME_VIEWS=4; ROOMS=2; ROOM_VIEWS=4; VAL=2; DEVICE=cpu; AMP=none; BATCH=2; WORKERS=0; EVAL_S=60
 else
-  HOMES=100; HOME_VIEWS=8; ROOMS=60; ROOM_VIEWS=6; VAL=6; DEVICE=cuda; AMP=bf16; BATCH=16; WORKERS=8; EVAL_S=90
+  HOMES=66; HOME_VIEWS=8; ROOMS=40; ROOM_VIEWS=6; VAL=6; DEVICE=cuda; AMP=bf16; BATCH=16; WORKERS=8; EVAL_S=90
 fi
 
 note "rendering $HOMES empty homes and $ROOMS furnished rooms in $WORK"
