@@ -239,3 +239,12 @@ def test_a_failed_pair_keeps_its_matches_beside_the_database_unless_dense(tmp_pa
         (pair,) = kept
         assert np.allclose(pair.points_a, points_a, atol=1e-3) and np.allclose(pair.gravity_b, gravity[1])
         assert pair.max_error_deg == pytest.approx(1.8)
+
+
+def test_a_stopped_write_left_in_the_folder_breaks_nothing(tmp_path):
+    right = [(0, 4, 0.5, 1.0), (2, 6, 0.8, 1.5), (3, 5, 0.3, 0.5), (1, 5, 0.4, 1.0)]
+    path = _database(tmp_path / "database.db", right)
+    folder = weak_pairs.folder_of(path)
+    (folder / ".1-5.npz.k3j2.npz").write_bytes(b"PK\x03\x04")  # atomic_path's temporary file, half written
+    (folder / "9-10.npz").write_bytes(b"not a pair")  # damaged: skipped with a warning
+    assert join_groups(path)["pairs_joined"] == 4

@@ -86,8 +86,8 @@ class Candidate:
 
 def solve_candidate(pair: weak_pairs.WeakPair, size_a: tuple[int, int], size_b: tuple[int, int],
                     options: JoinOptions) -> Candidate | None:
-    """A failed pair's pose from its matches away from the nadirs (upright: both panoramas need a gravity), if the
-    verifier accepts it or finds it weak and its baseline is level."""
+    """A failed pair's pose from its matches away from the nadirs (both panoramas need a gravity: the upright pose
+    where the free one fails), if the verifier accepts it or finds it weak and its baseline is level."""
     keep = np.ones(len(pair.points_a), bool)
     for points, (_, height) in ((pair.points_a, size_a), (pair.points_b, size_b)):
         latitude = (points[:, 1] / height - 0.5) * 180.0  # degrees, positive downwards
@@ -179,7 +179,10 @@ def _fit(cues: list[_Cue]) -> tuple[np.ndarray, float, np.ndarray]:
         d = skew(c.direction)
         rows.append(np.column_stack([d @ (q @ c.centre_b), d]))
         rhs.append(d @ c.centre_a)
-    solution = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0]
+    a, b = np.vstack(rows), np.concatenate(rhs)
+    if len({c.candidate.pair.a for c in cues}) == 1:  # rays from one panorama of A: B's scale about it is free
+        return q, 1.0, np.linalg.lstsq(a[:, 1:], b - a[:, 0], rcond=None)[0]
+    solution = np.linalg.lstsq(a, b, rcond=None)[0]
     return q, float(solution[0]), solution[1:]
 
 
@@ -212,7 +215,9 @@ def _placements(cues: list[_Cue], options: JoinOptions) -> list[Placement]:
         agreeing = _agreeing(cues, q, scale, shift, options)
         if not set(support) <= set(agreeing):
             continue
-        while agreeing != support:  # refit on the agreeing cues until they stop changing
+        for _ in range(10):  # refit on the agreeing cues until they stop changing
+            if agreeing == support:
+                break
             support = agreeing
             q, scale, shift = _fit([cues[m] for m in support])
             agreeing = _agreeing(cues, q, scale, shift, options)
@@ -290,7 +295,7 @@ def join_groups(database_path, cell_size: float = 2.0, options: JoinOptions | No
     Each failed pair between two groups costs about a second (its pose and the verifier's chance level)."""
     options = options or JoinOptions()
     folder = weak_pairs.folder_of(database_path)
-    if not any(folder.glob("*.npz")) if folder.is_dir() else True:
+    if not weak_pairs.files(folder):
         return {"pairs_joined": 0, "attempts": []}
     graph = _verified_graph(database_path, options)
     pairs = weak_pairs.load(folder, graph.names)
@@ -327,15 +332,37 @@ def join_groups(database_path, cell_size: float = 2.0, options: JoinOptions | No
                 break
         if chosen is None:
             break
+        _write_all(database_path, cell_size, chosen)
+        graph = _verified_graph(database_path, options)
+        if len(_groups(graph)) == len(groups):  # the written pairs lost inliers to quantisation or the cycle check
+            _unwrite(database_path, chosen)
+            stats["attempts"][-1] += "; written, but the groups stay apart (undone)"
+            graph = _verified_graph(database_path, options)
+            continue
+        log.info("joined two groups through %d failed pairs: %s", len(chosen),
+                 ", ".join(f"{c.pair.name_a}-{c.pair.name_b}" for c in chosen))
+        stats["pairs_joined"] += len(chosen)
+        groups = _groups(graph)
+        stats["groups_after"] = len(groups)
+    return stats
+
+
+def _write_all(database_path, cell_size: float, chosen: list[Candidate]) -> None:
+    """Write a join's candidates as verified pairs: all or (on an error) none, since one alone would be a verified
+    pair that no agreement vouches for."""
+    try:
         with ErpDatabase(database_path) as db:
             quantizer = KeypointQuantizer.from_database(db, cell_size)
             with db.transaction():
                 for candidate in chosen:
                     _write(db, quantizer, candidate)
-        log.info("joined two groups through %d failed pairs: %s", len(chosen),
-                 ", ".join(f"{c.pair.name_a}-{c.pair.name_b}" for c in chosen))
-        stats["pairs_joined"] += len(chosen)
-        graph = _verified_graph(database_path, options)
-        groups = _groups(graph)
-        stats["groups_after"] = len(groups)
-    return stats
+    except BaseException:
+        _unwrite(database_path, chosen)
+        raise
+
+
+def _unwrite(database_path, chosen: list[Candidate]) -> None:
+    """The candidates' pairs back to failed (tried, no matches, no geometry)."""
+    with ErpDatabase(database_path) as db:
+        for candidate in chosen:
+            db.write_pair(candidate.pair.a, candidate.pair.b, np.zeros((0, 2), np.uint32))

@@ -356,9 +356,10 @@ def match_into_database(
             counts["retrieval_seconds"] = round(retrieval_s, 3)  # features of every panorama and the ranking
         if store is not None:
             counts["features_extracted"] = store.extracted
-    from .group_join import join_groups  # gtsam (its group frames) loads only when it is used
+    from .group_join import JoinOptions, join_groups  # gtsam (its group frames) loads only when it is used
 
-    counts["joined"] = join_groups(database_path, options.cell_size, progress=progress)
+    counts["joined"] = join_groups(database_path, options.cell_size, JoinOptions(min_inliers=options.min_inliers),
+                                   progress)
     if counts["joined"]["pairs_joined"]:
         log.info("%d failed pairs that agree joined %d groups of panoramas into %d", counts["joined"]["pairs_joined"],
                  counts["joined"]["groups_before"], counts["joined"]["groups_after"])

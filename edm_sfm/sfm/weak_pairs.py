@@ -8,12 +8,15 @@ written before its (empty) database record, so a run stopped between the two mat
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..fileio import atomic_path
+
+log = logging.getLogger(__name__)
 
 FOLDER = "weak_pairs"
 
@@ -60,11 +63,21 @@ def save(folder: Path, pair: WeakPair) -> None:
                  max_error_deg=np.float64(pair.max_error_deg))
 
 
+def files(folder: Path) -> list[Path]:
+    """The pair files in ``folder`` (not the hidden temporary files of a write a stop interrupted)."""
+    return sorted(p for p in folder.glob("*-*.npz") if not p.name.startswith(".")) if folder.is_dir() else []
+
+
 def load(folder: Path, names: dict[int, str]) -> list[WeakPair]:
     """The pairs kept in ``folder`` whose two images are still ``names`` (database id -> name)."""
     pairs = []
-    for path in sorted(folder.glob("*.npz")) if folder.is_dir() else []:
-        with np.load(path) as data:
+    for path in files(folder):
+        try:
+            data = np.load(path)
+        except (OSError, ValueError, EOFError) as error:  # not one of ours, or damaged: the pair is lost, not the run
+            log.warning("skipping %s: %s", path, error)
+            continue
+        with data:
             (a, b), (name_a, name_b) = (int(v) for v in data["ids"]), (str(v) for v in data["names"])
             if names.get(a) != name_a or names.get(b) != name_b:
                 continue  # a panorama removed (or its id reused) since
