@@ -20,9 +20,10 @@ test that fails names the reason:
    is ``min_lift``, rising to ``dense_lift`` where chance is large;
 3. **spread**: the inliers cover at least ``min_coverage`` of the sphere in *both* images (equal-area cells of a
    coarse grid; for a dense matcher rising to ``dense_coverage`` where chance is large, as above), so a pose
-   fitted to a patch of coincidental matches (or to a cluster at the epipoles) fails. A sparse pose that fails
-   this bar alone, on at least ``weak_coverage`` of the sphere and above chance, is *weak* (a doorway pair, or a
-   coincidence): not verified, kept for :mod:`edm_sfm.sfm.group_join`, where only several that agree count.
+   fitted to a patch of coincidental matches (or to a cluster at the epipoles) fails. Where ``weak_coverage`` is
+   set (off by default; :mod:`edm_sfm.sfm.group_join` sets it when it solves failed pairs again), a sparse pose
+   that fails this bar alone, on at least that share of the sphere and above chance, is *weak* (a doorway pair, or
+   a coincidence): not verified, a candidate where only several that agree count.
 
 The null is the costly part (a 5-point RANSAC per shuffle: most of SIFT's matching time), so what cannot change
 the verdict is skipped: a sparse matcher's spread, whose bar does not depend on chance, is tested before it;

@@ -58,7 +58,7 @@ class JoinOptions:
     min_extra: int = 1
     rotation_deg: float = 3.0  # a candidate's rotation and the placement's
     direction_deg: float = 5.0  # a candidate's baseline direction and the placement's
-    min_inliers: int = 15  # of the view graph (as the mappers') and of a candidate's pose
+    min_inliers: int = 15  # of the view graph and of a candidate's pose (reconstruct passes its --min-inliers)
     cycle_max_error_deg: float = 3.0  # the rotation-cycle check of the view graph (as the gtsam mapper's)
     nadir_deg: float = 30.0  # matches this close to either panorama's nadir are left out of a candidate's pose
     weak_coverage: float = 0.04  # a candidate's inliers cover at least this share of the sphere in each panorama
